@@ -68,6 +68,10 @@ class Runtime:
         default_model_path: checkpoint for holes without an entry (the pretrained model).
         model_loader: checkpoint path -> `DynamicsModel`.
         datasets: hole name -> grid dataset (goal state, nearest-neighbour baseline).
+        policy_model_paths: (policy name, hole name) -> checkpoint for that policy alone,
+            preferred by `policy` over the hole's (a controller adapted on other points).
+        policy_datasets: (policy name, hole name) -> the points that checkpoint was
+            adapted on.
         policy_factory: `make_policy`-compatible factory.
         policy_options: extra keyword arguments per policy name.
         named_poses: pose name -> TCP pose (base frame), for `MoveTo`.
@@ -83,6 +87,8 @@ class Runtime:
     default_model_path: Path | None = None
     model_loader: Callable[[Path], DynamicsModel] = _default_model_loader
     datasets: dict[str, GridDataset] = field(default_factory=dict)
+    policy_model_paths: dict[tuple[str, str], Path] = field(default_factory=dict)
+    policy_datasets: dict[tuple[str, str], GridDataset] = field(default_factory=dict)
     policy_factory: Callable[..., Policy] = _default_policy_factory
     policy_options: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     named_poses: dict[str, Pose] = field(default_factory=dict)
@@ -137,17 +143,20 @@ class Runtime:
             return None
 
     def policy(self, name: str, hole: str, model_path: str = "", limits: MoveLimits | None = None) -> Policy:
-        """The (cached) policy `name` for `hole`."""
+        """The (cached) policy `name` for `hole` (on its own checkpoint where it has one)."""
+        if not model_path and (name, hole) in self.policy_model_paths:
+            model_path = str(self.policy_model_paths[(name, hole)])
         key = (name, hole, model_path)
         with self._lock:
             cached = self._policies.get(key)
         if cached is not None:
             return cached
         model = self.model(hole, model_path)
+        dataset = self.policy_datasets.get((name, hole))
         built = self.policy_factory(
             name,
             model,
-            self.dataset(hole),
+            dataset if dataset is not None else self.dataset(hole),
             limits or MoveLimits(),
             self.seed,
             **dict(self.policy_options.get(name, {})),

@@ -1,9 +1,10 @@
 """Few-point adaptation of the pretrained dynamics to a new hole (the paper's fine-tuning).
 
 `adapt` samples K grid points on the hole in the sim (always the centre point, where the
-peg goes in, so the goal state F_g is known; the other K-1 spread over the grid), fine-tunes
-the pretrained model on trajectories synthesised from them, and writes the checkpoint with
-the sampled `GridDataset` beside it (`<model>.npz`) and a JSON log (`<model>.json`).
+peg goes in, so the goal state F_g is known; the other K-1 spread over the start disc the
+controllers work in, or over the whole grid: `AdaptConfig.placement`), fine-tunes the
+pretrained model on trajectories synthesised from them, and writes the checkpoint with the
+sampled `GridDataset` beside it (`<model>.npz`) and a JSON log (`<model>.json`).
 
 `adapted_model_path` is the cached form every other part calls: the result lives in
 `${PEGSKILL_CACHE_DIR:-~/.cache/pegskill}/adapted/`, keyed by the hole spec, K, the seed,
@@ -77,7 +78,7 @@ def hole_key(hole: HoleSpec) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def spread_indices(k: int, grid: int = DEFAULT_GRID, seed: int = 0) -> list[int]:
+def spread_indices(k: int, grid: int = DEFAULT_GRID, seed: int = 0, radius: float | None = None) -> list[int]:
     """K flat grid indices: the centre first, then points spread over the grid.
 
     Greedy farthest-point selection starting from the centre, with a seeded jitter of up
@@ -88,6 +89,8 @@ def spread_indices(k: int, grid: int = DEFAULT_GRID, seed: int = 0) -> list[int]
         k: number of points, 1..grid*grid.
         grid: N of the N x N grid.
         seed: seeds the jitter.
+        radius: in grid spacings: spread over the points within this distance of the
+            centre first, and over the rest of the grid only once those are all chosen.
 
     Raises:
         ValueError: k out of range.
@@ -99,13 +102,30 @@ def spread_indices(k: int, grid: int = DEFAULT_GRID, seed: int = 0) -> list[int]
     ij = np.stack(np.unravel_index(np.arange(n), (grid, grid)), axis=1).astype(np.float64)
     chosen = [n // 2]
     dmin = np.linalg.norm(ij - ij[n // 2], axis=1)
+    inside = dmin <= radius + 1e-9 if radius is not None else np.ones(n, dtype=bool)
     while len(chosen) < k:
         score = dmin + rng.uniform(0.0, 0.5, size=n)
+        if int(inside.sum()) > len(chosen):
+            score[~inside] = -np.inf
         score[chosen] = -np.inf
         nxt = int(np.argmax(score))
         chosen.append(nxt)
         dmin = np.minimum(dmin, np.linalg.norm(ij - ij[nxt], axis=1))
     return chosen
+
+
+#: Where `AdaptConfig.placement` may put the points.
+PLACEMENTS = ("disc", "grid")
+#: The placement each model-based controller is adapted with: RL on a `disc` model
+#: succeeded 0.60 / 0.57 on round-15 / ellipse-15 (100 trials; 0.99 / 0.95 on `grid`): its
+#: dataset-rule goal radius shrinks with the 1 mm neighbours of the centre, so imagined
+#: episodes rarely reach the goal (0.27 of them after training on round-15).
+POLICY_PLACEMENT: dict[str, str] = {"mpc": "disc", "nn": "disc", "rl": "grid"}
+
+
+def placement_for(policy: str) -> str:
+    """The placement policy `policy` is adapted with (`disc` for any other name)."""
+    return POLICY_PLACEMENT.get(policy, "disc")
 
 
 def replay_share_for(points: int, prior_points: float) -> float:
@@ -133,6 +153,15 @@ class AdaptConfig:
             379 / 393 / 396 / 360; a fixed half share without snapping gave 1219 / 1266 /
             860 / 775, 1097 / 1150 / 773 / 719 and 478 / 561 / 402 / 356).
         replay_dir: folder of the training grids (None: the shipped ones).
+        placement: where the K points go. `disc` (default): spread over the grid points
+            within `disc_radius_m` of the centre, the rough alignment's error disc that MPC
+            and the nearest-neighbour baseline work in. `grid`: spread over the whole grid.
+            With 16 points on the 1 mm grid, `grid` leaves no point between the centre and
+            about 2.5 mm, where every trial starts: there MPC's first move fell 0.97 mm
+            short on round-15 (dense argmin of the model's cost, 30 starts; `disc`: 0.41 mm)
+            and Table I's MPC took 1.4-2.1 moves per success with `disc` against 1.7-2.6.
+            The RL policy learns better inside a `grid` model (`POLICY_PLACEMENT`).
+        disc_radius_m: the disc of the `disc` placement (2.5 mm: the 2 +/- 0.5 mm start).
         grid: N of the N x N grid the points are taken from.
         range_m: the grid's half-range.
         workers: sampling processes.
@@ -145,9 +174,25 @@ class AdaptConfig:
     replay_share: float | None = None
     prior_points: float = 32.0
     replay_dir: str | None = None
+    placement: str = "disc"
+    disc_radius_m: float = 0.0025
     grid: int = DEFAULT_GRID
     range_m: float = DEFAULT_RANGE_M
     workers: int = 2
+
+    def __post_init__(self) -> None:
+        if self.placement not in PLACEMENTS:
+            raise ValueError(f"placement must be one of {', '.join(PLACEMENTS)}, got {self.placement!r}")
+        if not self.disc_radius_m > 0:
+            raise ValueError(f"disc_radius_m must be > 0, got {self.disc_radius_m}")
+
+    def point_indices(self, k: int, seed: int = 0) -> list[int]:
+        """The K flat grid indices this placement samples (centre first)."""
+        radius = None
+        if self.placement == "disc":
+            spacing = 2.0 * self.range_m / (self.grid - 1)
+            radius = self.disc_radius_m / spacing
+        return spread_indices(k, self.grid, seed, radius=radius)
 
     def share_for(self, points: int) -> float:
         """The replayed share of each batch when fine-tuning on `points` points."""
@@ -195,11 +240,11 @@ def replay_grids(replay_dir: str | os.PathLike[str] | None) -> list[GridDataset]
 def sample_points(
     hole: HoleSpec, points: int, seed: int = 0, config: AdaptConfig | None = None, progress: bool = False
 ) -> GridDataset:
-    """Sample `points` spread grid points (centre included) on `hole` in the sim."""
+    """Sample `points` grid points (centre included, placed by `config.placement`) on `hole`."""
     from skills.sampling import sample_grid
 
     cfg = config or AdaptConfig()
-    idx = spread_indices(points, cfg.grid, seed)
+    idx = cfg.point_indices(points, seed)
     return sample_grid(hole, grid=cfg.grid, range_m=cfg.range_m, seed=seed, indices=idx,
                        workers=cfg.workers, progress=progress)
 
@@ -304,6 +349,7 @@ def adapt(
         "hole": hole.to_dict(),
         "points": int(len(data)),
         "grid_indices": [int(i) for i in np.ravel_multi_index(tuple(data.grid_index.T), (cfg.grid,) * 2)],
+        "placement": cfg.placement if dataset is None else "given",
         "seed": seed,
         "base_model": str(base),
         "base_sha256": file_sha256(base),
@@ -323,7 +369,8 @@ def adapt(
 
 
 def adapted_model_path(
-    hole: HoleSpec, points: int = 16, base: Path | None = None, seed: int = 0, progress: bool = False
+    hole: HoleSpec, points: int = 16, base: Path | None = None, seed: int = 0, progress: bool = False,
+    placement: str | None = None,
 ) -> Path:
     """The checkpoint of the pretrained model adapted to `hole` on `points` points (cached).
 
@@ -337,6 +384,7 @@ def adapted_model_path(
         base: the pretrained checkpoint (default: the shipped one).
         seed: seeds the point choice, sampling and training.
         progress: show progress bars when it has to adapt.
+        placement: `AdaptConfig.placement` (None: the default's, `disc`).
 
     Raises:
         CheckpointError: the base checkpoint is missing or unreadable.
@@ -344,11 +392,11 @@ def adapted_model_path(
     base_path = Path(base) if base is not None else SHIPPED_MODEL
     if not base_path.is_file():
         raise CheckpointError(f"{base_path}: no such checkpoint file (the base model to adapt)")
-    cfg = DEFAULT_ADAPT
+    cfg = DEFAULT_ADAPT if placement is None else replace(DEFAULT_ADAPT, placement=placement)
     key = hashlib.sha256(
         f"{hole_key(hole)}|{sim_key(hole)}|{points}|{seed}|{file_sha256(base_path)}|{cfg.key()}".encode()
     ).hexdigest()[:16]
-    path = cache_dir() / "adapted" / f"{hole.name}-k{points}-s{seed}-{key}.pt"
+    path = cache_dir() / "adapted" / f"{hole.name}-k{points}-{cfg.placement}-s{seed}-{key}.pt"
     if path.exists() and path.with_suffix(".npz").exists():
         try:
             checkpoint_provenance(path)

@@ -11,7 +11,7 @@ import torch
 
 from devices.errors import ConfigError
 from devices.sim.holes import HoleSpec, get_hole, load_hole_file
-from skills.adaptation import SHIPPED_MODEL, AdaptConfig, adapt
+from skills.adaptation import PLACEMENTS, SHIPPED_MODEL, AdaptConfig, adapt
 
 log = logging.getLogger(__name__)
 
@@ -35,11 +35,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "adapt", help="fine-tune the dynamics on K points of a new hole",
         description="Sample K grid points on the hole in the simulated cell (the centre point always, "
-        "the rest spread over the grid), fine-tune the pretrained model on them and write MODEL2, with "
-        "the sampled points beside it (MODEL2 with .npz) and the loss log (.json).",
+        "the rest spread over the start disc or the whole grid), fine-tune the pretrained model on them "
+        "and write MODEL2, with the sampled points beside it (MODEL2 with .npz) and the loss log (.json).",
     )
     add_hole_arguments(p)
     p.add_argument("--points", type=int, default=16, metavar="K", help="grid points to sample (default 16)")
+    p.add_argument("--placement", choices=PLACEMENTS, default=DEFAULTS.placement,
+                   help="where the points go: 'disc', within the 2.5 mm start disc (for mpc and nn; "
+                        "the default), or 'grid', over the whole 9 x 9 grid (for rl)")
     p.add_argument("--model", type=Path, default=SHIPPED_MODEL, metavar="MODEL",
                    help="pretrained checkpoint (default: the shipped one)")
     p.add_argument("--out", type=Path, required=True, metavar="MODEL2", help="fine-tuned checkpoint to write")
@@ -70,10 +73,10 @@ def run(args: argparse.Namespace) -> int:
     if args.replay_share is not None and not 0.0 <= args.replay_share < 1.0:
         raise ConfigError(f"--replay-share: {args.replay_share} is outside [0, 1)")
     config = replace(DEFAULTS, train=train, workers=args.workers, replay_share=args.replay_share,
-                     replay_dir=str(args.replay_dir) if args.replay_dir else None)
+                     replay_dir=str(args.replay_dir) if args.replay_dir else None, placement=args.placement)
     res = adapt(hole, args.points, args.model, args.out, seed=args.seed, config=config,
                 progress=not args.no_progress)
-    print(f"adapted to {hole.name} on {args.points} points: sampling {res.sample_s:.1f} s, "
-          f"fine-tuning {res.train_s:.1f} s -> {res.model_path} "
+    print(f"adapted to {hole.name} on {args.points} points ({args.placement}): "
+          f"sampling {res.sample_s:.1f} s, fine-tuning {res.train_s:.1f} s -> {res.model_path} "
           f"(+ {res.dataset_path.name}, {res.log_path.name})")
     return 0

@@ -239,15 +239,30 @@ def attach_models(prep: Prepared, args: argparse.Namespace) -> None:
             prep.runtime.model_paths[hole.name] = shipped
             prep.runtime.datasets[hole.name] = GridDataset.load(grid)
             continue
-        from skills.adaptation import adapted_model_path
+        from skills.adaptation import adapted_model_path, placement_for
 
-        if not args.quiet:
-            print(f"adapting the dynamics to {hole.name} ({args.points} points, cached)...", file=sys.stderr)
-        path = adapted_model_path(hole, points=args.points, seed=args.seed, progress=not args.quiet)
-        prep.runtime.model_paths[hole.name] = path
-        data = path.with_suffix(".npz")
-        if data.is_file():
-            prep.runtime.datasets[hole.name] = GridDataset.load(data)
+        # One adaptation per placement the tree's controllers need; the hole's own model
+        # (the dynamics prediction, the goal state) is the `disc` one when there is one.
+        by_placement = {placement_for(p) for p in prep.policies & MODEL_POLICIES}
+        primary = "disc" if "disc" in by_placement else sorted(by_placement)[0]
+        for placement in sorted(by_placement, key=lambda q: q != primary):
+            if not args.quiet:
+                print(f"adapting the dynamics to {hole.name} ({args.points} points within the "
+                      f"{'start disc' if placement == 'disc' else 'grid'}, cached)...", file=sys.stderr)
+            path = adapted_model_path(hole, points=args.points, seed=args.seed, progress=not args.quiet,
+                                      placement=placement)
+            data = path.with_suffix(".npz")
+            dataset = GridDataset.load(data) if data.is_file() else None
+            if placement == primary:
+                prep.runtime.model_paths[hole.name] = path
+                if dataset is not None:
+                    prep.runtime.datasets[hole.name] = dataset
+                continue
+            for name in sorted(prep.policies & MODEL_POLICIES):
+                if placement_for(name) == placement:
+                    prep.runtime.policy_model_paths[(name, hole.name)] = path
+                    if dataset is not None:
+                        prep.runtime.policy_datasets[(name, hole.name)] = dataset
 
 
 def open_run_cell(prep: Prepared, args: argparse.Namespace) -> Cell:

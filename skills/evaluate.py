@@ -255,7 +255,8 @@ def evaluate(
         holes: the holes.
         config: the evaluation.
         model: one adapted checkpoint for every hole (its `<model>.npz` the dataset); None
-            adapts each hole with K points (cached per hole).
+            adapts each hole with K points, placed as each policy
+            needs (`skills.adaptation.placement_for`; cached per hole and placement).
         rl_policy: a trained RL policy file to use instead of training one per model.
         progress: show progress bars.
         base: the pretrained checkpoint the adaptation starts from (default: the shipped one).
@@ -264,20 +265,22 @@ def evaluate(
 
     results: list[dict[str, Any]] = []
     for hole in holes:
-        needs_model = any(n in MODEL_POLICIES for n in config.policies)
         for k in config.points:
-            model_path: Path | None = None
-            dataset_path: Path | None = None
-            if model is not None:
-                model_path = Path(model)
-            elif needs_model:
-                from skills.adaptation import adapted_model_path
-
-                model_path = adapted_model_path(hole, points=k, base=base, seed=config.seed,
-                                                progress=progress)
-            if model_path is not None:
-                dataset_path = model_path.with_suffix(".npz")
             for name in config.policies:
+                model_path: Path | None = None
+                dataset_path: Path | None = None
+                placement: str | None = None
+                if model is not None:
+                    model_path = Path(model)
+                elif name in MODEL_POLICIES:
+                    from skills.adaptation import adapted_model_path, placement_for
+
+                    # Each controller gets the adaptation it is validated with (cached).
+                    placement = placement_for(name)
+                    model_path = adapted_model_path(hole, points=k, base=base, seed=config.seed,
+                                                    progress=progress, placement=placement)
+                if model_path is not None:
+                    dataset_path = model_path.with_suffix(".npz")
                 if name in MODEL_POLICIES and (model_path is None or dataset_path is None):
                     raise ValueError(f"policy {name!r} needs an adapted model")
                 rl_path = None
@@ -300,7 +303,7 @@ def evaluate(
                                            desc=f"{hole.name} {name} K={k}"))
                 summary = summarise(out, episode.max_steps)
                 summary.update(hole=hole.name, policy=name, points=k, max_steps=episode.max_steps,
-                               model=str(model_path) if model_path else None,
+                               model=str(model_path) if model_path else None, placement=placement,
                                rl_policy=str(rl_path) if rl_path else None,
                                eval_wall_s=time.monotonic() - t0,
                                paper=_paper_figure(hole.name, name))

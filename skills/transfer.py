@@ -7,7 +7,9 @@ the full ground-truth grid. Every run is a pure function of (config, job) (`run_
 mapped through the project's one executor seam (`skills.sampling`).
 
 The points of a fraction are `round(fraction * N*N)` (at least 1), chosen by
-`skills.adaptation.spread_indices` (centre first, spread, seeded). The study subsets the
+`skills.adaptation.spread_indices` (centre first, spread over the whole grid, seeded: the
+paper's error covers trajectories over all of it, where the controllers' adaptation puts
+its points in the start disc, `AdaptConfig.placement`). The study subsets the
 cached full ground-truth grid rather than re-probing: the sim is deterministic with noise
 off, so a probe at a grid point gives the same state either way.
 """

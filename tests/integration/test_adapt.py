@@ -50,11 +50,13 @@ def test_adapt_samples_the_centre_and_spread_points_and_saves_everything(base: P
     data = GridDataset.load(out.with_suffix(".npz"))
     assert len(data) == 3
     flat = np.ravel_multi_index(tuple(data.grid_index.T), (9, 9))
-    assert flat[0] == 40 and list(flat) == adaptation.spread_indices(3, 9, 0)
+    assert flat[0] == 40 and list(flat) == FAST.point_indices(3, 0)
+    # the default placement: within the 2.5 mm start disc
+    assert np.all(np.linalg.norm(data.offsets_m, axis=1) <= 0.0025 + 1e-9)
     assert data.inserted[0] and not data.inserted[1:].any()
     np.testing.assert_allclose(data.goal_state(), data.states[0])
     prov = checkpoint_provenance(out)
-    assert prov["hole"]["name"] == "round-15" and prov["points"] == 3
+    assert prov["hole"]["name"] == "round-15" and prov["points"] == 3 and prov["placement"] == "disc"
     assert prov["base_sha256"] == file_sha256(base)
     tuned = load_checkpoint(out)
     # Fine-tuning keeps the base model's normalisation and architecture.
@@ -78,6 +80,9 @@ def test_adapted_model_path_caches_per_hole_points_seed_and_base(
     assert again == first and first.stat().st_mtime_ns == mtime and not calls
     other_seed = adaptation.adapted_model_path(hole, points=2, base=base, seed=1)
     assert other_seed != first and calls  # not cached: it had to adapt
+    calls.clear()
+    grid = adaptation.adapted_model_path(hole, points=2, base=base, seed=0, placement="grid")
+    assert grid != first and "-grid-" in grid.name and "-disc-" in first.name and calls
     # A different hole spec (same name, other clearance) is another cache entry.
     wider = replace(hole, clearance_m=hole.clearance_m * 1.5)
     assert adaptation.hole_key(wider) != adaptation.hole_key(hole)

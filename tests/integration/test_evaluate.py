@@ -80,6 +80,33 @@ def test_evaluate_spiral_report_and_table() -> None:
     assert rep["config"]["holes"] == ["round-15"]
 
 
+def test_evaluate_adapts_each_model_policy_with_its_placement(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import skills.adaptation
+    from policies.data import GridDataset
+
+    asked = []
+
+    def fake_adapt(hole, points=16, base=None, seed=0, progress=False, placement=None):  # type: ignore[no-untyped-def]
+        asked.append((hole.name, points, placement))
+        out = tmp_path / f"{hole.name}-{placement}.pt"
+        GridDataset(np.array([[0.0, 0.0], [0.001, 0.0]]), np.eye(2, 30), np.zeros((2, 5, 6)),
+                    np.array([True, False]), np.array([[4, 4], [5, 4]]), {"hole": {"name": hole.name}}
+                    ).save(out.with_suffix(".npz"))
+        return out
+
+    monkeypatch.setattr(skills.adaptation, "adapted_model_path", fake_adapt)
+    rep = evaluate([get_hole("round-15")], EvalConfig(policies=("nn", "spiral"), trials=1, workers=1,
+                                                      episode=EpisodeConfig(max_steps=1)))
+    assert asked == [("round-15", 16, "disc")]  # the spiral needs no model
+    rows = {r["summary"]["policy"]: r["summary"] for r in rep["results"]}
+    assert rows["nn"]["placement"] == "disc" and rows["nn"]["model"] == str(tmp_path / "round-15-disc.pt")
+    assert rows["spiral"]["placement"] is None
+    assert skills.adaptation.placement_for("rl") == "grid"
+    assert skills.adaptation.placement_for("mpc") == "disc"
+
+
 def test_cli_evaluate_writes_json_table_plots(tmp_path: Path) -> None:
     out = tmp_path / "eval.json"
     code = main(

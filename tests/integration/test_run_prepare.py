@@ -57,9 +57,9 @@ def test_unseen_holes_are_adapted_and_training_holes_use_the_shipped_model(
     monkeypatch.setattr(cmd_run, "SHIPPED_DIR", shipped)
     calls = []
 
-    def fake_adapt(hole, points=16, base=None, seed=0, progress=False):  # type: ignore[no-untyped-def]
-        calls.append((hole.name, points, seed))
-        out = tmp_path / f"{hole.name}.pt"
+    def fake_adapt(hole, points=16, base=None, seed=0, progress=False, placement=None):  # type: ignore[no-untyped-def]
+        calls.append((hole.name, points, seed, placement))
+        out = tmp_path / f"{hole.name}-{placement}.pt"
         _dataset(out.with_suffix(".npz"))
         return out
 
@@ -67,9 +67,38 @@ def test_unseen_holes_are_adapted_and_training_holes_use_the_shipped_model(
     prep = cmd_run.load_tree(_args(param=["first_hole=round-20", "second_hole=x-15", "second_peg=tray/x-15"]))
     assert [h.name for h in prep.holes] == ["round-20", "x-15"] and prep.policies == {"mpc"} and prep.assembly
     cmd_run.attach_models(prep, _args())
-    assert calls == [("x-15", 16, 4)]
-    assert prep.runtime.model_paths == {"round-20": shipped / "pretrained.pt", "x-15": tmp_path / "x-15.pt"}
+    assert calls == [("x-15", 16, 4, "disc")]
+    assert prep.runtime.model_paths == {"round-20": shipped / "pretrained.pt",
+                                        "x-15": tmp_path / "x-15-disc.pt"}
     assert set(prep.runtime.datasets) == {"round-20", "x-15"}
+    assert prep.runtime.policy_model_paths == {}
+
+
+def test_each_controller_gets_the_adaptation_it_is_validated_with(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls = []
+
+    def fake_adapt(hole, points=16, base=None, seed=0, progress=False, placement=None):  # type: ignore[no-untyped-def]
+        calls.append((hole.name, placement))
+        out = tmp_path / f"{hole.name}-{placement}.pt"
+        _dataset(out.with_suffix(".npz"))
+        return out
+
+    monkeypatch.setattr(skills.adaptation, "adapted_model_path", fake_adapt)
+    rl = cmd_run.load_tree(_args(tree=TREES / "insertion.yaml", hole="x-15", policy="rl"))
+    cmd_run.attach_models(rl, _args())
+    assert calls == [("x-15", "grid")]
+    assert rl.runtime.model_paths == {"x-15": tmp_path / "x-15-grid.pt"}
+    # A tree with both: the hole's model is the disc one, RL's its own grid one.
+    both = cmd_run.load_tree(_args(tree=TREES / "insertion.yaml", hole="x-15", policy="mpc"))
+    both.policies.add("rl")
+    calls.clear()
+    cmd_run.attach_models(both, _args())
+    assert calls == [("x-15", "disc"), ("x-15", "grid")]
+    assert both.runtime.model_paths == {"x-15": tmp_path / "x-15-disc.pt"}
+    assert both.runtime.policy_model_paths == {("rl", "x-15"): tmp_path / "x-15-grid.pt"}
+    assert set(both.runtime.policy_datasets) == {("rl", "x-15")}
 
 
 def test_model_policies_without_a_shipped_model_are_bad_input(

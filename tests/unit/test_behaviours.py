@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -89,6 +90,22 @@ def test_setup_without_cell_raises_a_typed_error(cls: type) -> None:
 
 
 # ---------------------------------------------------------------- episode and check
+
+
+def test_runtime_builds_a_policy_on_its_own_checkpoint_where_it_has_one() -> None:
+    built = []
+    rt = Runtime(
+        model_loader=lambda p: FakeModel(bias=0.5),
+        default_model_path=Path("hole.pt"),
+        datasets={"h": "hole-points"},  # type: ignore[dict-item]
+        policy_model_paths={("rl", "h"): Path("rl.pt")},
+        policy_datasets={("rl", "h"): "rl-points"},  # type: ignore[dict-item]
+        policy_factory=lambda name, model, dataset, *a, **k: built.append((name, dataset)) or FakePolicy(),
+    )
+    rt.policy("rl", "h")
+    rt.policy("mpc", "h")
+    assert built == [("rl", "rl-points"), ("mpc", "hole-points")]
+    assert set(rt._models) == {Path("rl.pt"), Path("hole.pt")}
 
 
 def test_start_episode_writes_the_episode_and_fails_without_inputs() -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,29 @@ def test_spread_indices_are_spread_and_vary_with_the_seed() -> None:
         assert cover.max() <= 2.0 + 1e-9
     with pytest.raises(ValueError):
         spread_indices(82, 9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_disc_placement_fills_the_start_disc_before_the_rest_of_the_grid(seed: int) -> None:
+    cfg = AdaptConfig()  # disc of 2.5 mm on the 1 mm grid: the 21 points within 2.5 spacings
+    assert cfg.placement == "disc"
+    all_ij = np.stack(np.unravel_index(np.arange(81), (9, 9)), axis=1) - 4
+    inside = set(np.flatnonzero(np.linalg.norm(all_ij, axis=1) <= 2.5).tolist())
+    assert len(inside) == 21
+    idx = cfg.point_indices(16, seed)
+    assert idx[0] == 40 and len(set(idx)) == 16 and set(idx) <= inside
+    ij = all_ij[idx]
+    # spread inside the disc: no two chosen points on the same grid point, every disc point
+    # within 1.5 spacings of a chosen one
+    cover = np.linalg.norm(all_ij[sorted(inside)][:, None] - ij[None], axis=-1).min(axis=1)
+    assert cover.max() <= 1.5
+    more = cfg.point_indices(30, seed)
+    assert inside <= set(more) and len(set(more)) == 30
+    # the grid placement is the whole-grid spread, unchanged
+    assert replace(cfg, placement="grid").point_indices(16, seed) == spread_indices(16, 9, seed)
+    with pytest.raises(ValueError, match="placement must be one of disc, grid"):
+        AdaptConfig(placement="ring")
+    assert AdaptConfig(placement="grid").key() != cfg.key()
 
 
 def test_points_needed_interpolates_in_log_points() -> None:
