@@ -1,14 +1,14 @@
 #!/usr/bin/env python3
 """Compare ways of fine-tuning the pretrained dynamics on K sampled points (issue 3, x-15).
 
-With few points the shipped fine-tuning (`skills.adaptation.AdaptConfig`) makes x-15's
-prediction worse than the pretrained model before tuning. This script measures the
+With few points the whole-grid fine-tuning (`skills.adaptation.ADAPT_RECIPES['grid']`)
+makes x-15's prediction worse than the pretrained model before tuning. This script measures the
 variants tried against it, on the transfer study's held-out trajectories (20 per seed, the
 paper's count) and on 200 more per seed (less noise), with the same spread points, seeds and
 replay share as `pegskill experiment transfer`:
 
 - `untuned`: the pretrained model as it is.
-- `shipped`: `AdaptConfig()`'s recipe (snapped trajectories, replay share 32 / (K + 32)).
+- `shipped`: the `grid` recipe (snapped trajectories, replay share 32 / (K + 32)).
 - `l2sp`: the same plus `L2SP_WEIGHT * ||theta - theta_pretrained||^2` in the loss.
 - `head_only`: the LSTM frozen, only the output layer tuned.
 - `interp`: the weights halfway between `untuned` and `shipped`.
@@ -44,13 +44,15 @@ from policies.metrics import eval_trajectories, evaluate, step_errors
 from policies.predictors import ModelPredictor
 from policies.training import train
 from skills.adaptation import (
-    DEFAULT_ADAPT,
+    ADAPT_RECIPES,
     SHIPPED_MODEL,
     ground_truth_grid,
     replay_grids,
     spread_indices,
 )
 
+#: The whole-grid recipe: these points spread over the grid, as the transfer study's.
+GRID_ADAPT = ADAPT_RECIPES["grid"]
 VARIANTS = ("untuned", "shipped", "l2sp", "head_only", "interp", "impute", "mix")
 #: `mix`: the completed grid's share of the new hole's part of each batch.
 MIX_SHARE = 0.5
@@ -100,8 +102,8 @@ def tuned(variant: str, base: LSTMDynamics, sub: GridDataset, gt: GridDataset, s
           replay: list[GridDataset]) -> LSTMDynamics:
     if variant == "untuned":
         return base
-    cfg = replace(DEFAULT_ADAPT.train, seed=seed)
-    share = DEFAULT_ADAPT.share_for(len(sub))
+    cfg = replace(GRID_ADAPT.train, seed=seed)
+    share = GRID_ADAPT.share_for(len(sub))
     data = sub
     if variant == "impute":
         data = impute(base, sub, gt)
@@ -144,11 +146,11 @@ def main(argv: list[str] | None = None) -> int:
         gt = ground_truth_grid(get_hole(name))
         for k in (int(x) for x in args.points.split(",")):
             for seed in range(args.seeds):
-                sub = gt.subset(spread_indices(k, DEFAULT_ADAPT.grid, seed))
+                sub = gt.subset(spread_indices(k, GRID_ADAPT.grid, seed))
                 study = eval_trajectories(gt, 20, seed=seed)  # the transfer study's held-out set
                 more = eval_trajectories(gt, 200, seed=seed + 7)
                 # Steps whose next position's nearest grid point is one of the sampled ones.
-                sampled = np.isin(more.point_index[:, 1:], spread_indices(k, DEFAULT_ADAPT.grid, seed))
+                sampled = np.isin(more.point_index[:, 1:], spread_indices(k, GRID_ADAPT.grid, seed))
                 for v in variants:
                     m = tuned(v, base, sub, gt, seed, replay)
                     errs = step_errors(ModelPredictor(m).predict(more.states[:, :-1], more.actions_m),

@@ -147,11 +147,12 @@ class AdaptConfig:
             grids (`replay_dir`); None: `prior_points / (K + prior_points)`, so the new
             hole's share grows with its points. Fine-tuning on the new hole alone
             overwrites the prior.
-        prior_points: how many of the new hole's points the replayed prior weighs as
-            (32: on ellipse-15, round-15 and x-15, 2 seeds, the paper error with K = 2 /
-            8 / 16 / 32 points was 1006 / 1015 / 862 / 754, 839 / 833 / 747 / 694 and
-            379 / 393 / 396 / 360; a fixed half share without snapping gave 1219 / 1266 /
-            860 / 775, 1097 / 1150 / 773 / 719 and 478 / 561 / 402 / 356).
+        prior_points: how many of the new hole's points the replayed prior weighs as.
+            8 for the `disc` placement (`ADAPT_RECIPES`). 32 for `grid`: on ellipse-15,
+            round-15 and x-15, 2 seeds, the paper error with K = 2 / 8 / 16 / 32 points was
+            1006 / 1015 / 862 / 754, 839 / 833 / 747 / 694 and 379 / 393 / 396 / 360; a fixed
+            half share without snapping gave 1219 / 1266 / 860 / 775, 1097 / 1150 / 773 /
+            719 and 478 / 561 / 402 / 356.
         replay_dir: folder of the training grids (None: the shipped ones).
         placement: where the K points go. `disc` (default): spread over the grid points
             within `disc_radius_m` of the centre, the rough alignment's error disc that MPC
@@ -168,11 +169,11 @@ class AdaptConfig:
     """
 
     train: TrainConfig = field(
-        default_factory=lambda: TrainConfig(steps=400, batch_size=64, lr=1e-3, log_every=50,
+        default_factory=lambda: TrainConfig(steps=800, batch_size=64, lr=1e-3, log_every=50,
                                             trajectories=TrajectoryConfig(snap=True))
     )
     replay_share: float | None = None
-    prior_points: float = 32.0
+    prior_points: float = 8.0
     replay_dir: str | None = None
     placement: str = "disc"
     disc_radius_m: float = 0.0025
@@ -205,8 +206,23 @@ class AdaptConfig:
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:12]
 
 
-#: The fine-tuning `adapted_model_path` uses (part of its cache key).
-DEFAULT_ADAPT = AdaptConfig()
+#: The adaptation recipe of each placement (`adapted_model_path`; part of its cache key).
+#: `disc`: 16 points 1 mm apart where the controller works weigh more against the replayed
+#: prior and train longer. Table I's MPC, 100 trials per hole, seeds 0 / 1: 8 prior points
+#: and 800 steps took 1.17-1.84 / 1.18-1.71 moves per success and 8.0-12.4 / 8.2-11.2 s of
+#: robot time, 32 and 400 took 1.23-2.11 / 1.30-2.03 moves and 9.6-13.7 / 9.7-13.2 s (all
+#: 0.97-1.00 success; no replay at all lost hexagon-15: 0.87). `grid`: the recipe the
+#: transfer study and the RL policy were measured with.
+ADAPT_RECIPES: dict[str, AdaptConfig] = {
+    "disc": AdaptConfig(),
+    "grid": AdaptConfig(
+        placement="grid", prior_points=32.0,
+        train=TrainConfig(steps=400, batch_size=64, lr=1e-3, log_every=50,
+                          trajectories=TrajectoryConfig(snap=True)),
+    ),
+}
+#: The default fine-tuning (the `disc` recipe).
+DEFAULT_ADAPT = ADAPT_RECIPES["disc"]
 
 
 @dataclass
@@ -384,7 +400,8 @@ def adapted_model_path(
         base: the pretrained checkpoint (default: the shipped one).
         seed: seeds the point choice, sampling and training.
         progress: show progress bars when it has to adapt.
-        placement: `AdaptConfig.placement` (None: the default's, `disc`).
+        placement: `disc` or `grid`, adapted by its recipe in `ADAPT_RECIPES` (None: the
+            default, `DEFAULT_ADAPT`).
 
     Raises:
         CheckpointError: the base checkpoint is missing or unreadable.
@@ -392,7 +409,9 @@ def adapted_model_path(
     base_path = Path(base) if base is not None else SHIPPED_MODEL
     if not base_path.is_file():
         raise CheckpointError(f"{base_path}: no such checkpoint file (the base model to adapt)")
-    cfg = DEFAULT_ADAPT if placement is None else replace(DEFAULT_ADAPT, placement=placement)
+    if placement is not None and placement not in ADAPT_RECIPES:
+        raise ValueError(f"placement must be one of {', '.join(ADAPT_RECIPES)}, got {placement!r}")
+    cfg = DEFAULT_ADAPT if placement is None else ADAPT_RECIPES[placement]
     key = hashlib.sha256(
         f"{hole_key(hole)}|{sim_key(hole)}|{points}|{seed}|{file_sha256(base_path)}|{cfg.key()}".encode()
     ).hexdigest()[:16]

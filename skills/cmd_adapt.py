@@ -11,11 +11,11 @@ import torch
 
 from devices.errors import ConfigError
 from devices.sim.holes import HoleSpec, get_hole, load_hole_file
-from skills.adaptation import PLACEMENTS, SHIPPED_MODEL, AdaptConfig, adapt
+from skills.adaptation import ADAPT_RECIPES, DEFAULT_ADAPT, PLACEMENTS, SHIPPED_MODEL, adapt
 
 log = logging.getLogger(__name__)
 
-DEFAULTS = AdaptConfig()
+DEFAULTS = DEFAULT_ADAPT
 
 
 def add_hole_arguments(p: argparse.ArgumentParser) -> None:
@@ -47,14 +47,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="pretrained checkpoint (default: the shipped one)")
     p.add_argument("--out", type=Path, required=True, metavar="MODEL2", help="fine-tuned checkpoint to write")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=DEFAULTS.train.steps, help="fine-tuning steps")
+    p.add_argument("--steps", type=int, default=None,
+                   help="fine-tuning steps (default: the placement's recipe, "
+                        + ", ".join(f"{k} {v.train.steps}" for k, v in ADAPT_RECIPES.items()) + ")")
     p.add_argument("--lr", type=float, default=DEFAULTS.train.lr)
     p.add_argument("--workers", type=int, default=DEFAULTS.workers, help="sampling processes")
     p.add_argument("--replay-dir", type=Path, default=None, metavar="DIR",
                    help="training grids replayed while fine-tuning (default: the shipped ones)")
     p.add_argument("--replay-share", type=float, default=DEFAULTS.replay_share,
                    help="share of each batch from the replayed grids (0 disables; default: "
-                        f"{DEFAULTS.prior_points:g} / (K + {DEFAULTS.prior_points:g}))")
+                        "P / (K + P), P by placement: "
+                        + ", ".join(f"{k} {v.prior_points:g}" for k, v in ADAPT_RECIPES.items()) + ")")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -67,13 +70,15 @@ def run(args: argparse.Namespace) -> int:
     n = DEFAULTS.grid * DEFAULTS.grid
     if not 1 <= args.points <= n:
         raise ConfigError(f"--points: {args.points} is outside 1..{n} (a {n}-point grid)")
-    if args.steps < 1:
-        raise ConfigError(f"--steps: {args.steps} must be >= 1")
-    train = replace(DEFAULTS.train, steps=args.steps, lr=args.lr)
+    recipe = ADAPT_RECIPES[args.placement]
+    steps = recipe.train.steps if args.steps is None else args.steps
+    if steps < 1:
+        raise ConfigError(f"--steps: {steps} must be >= 1")
+    train = replace(recipe.train, steps=steps, lr=args.lr)
     if args.replay_share is not None and not 0.0 <= args.replay_share < 1.0:
         raise ConfigError(f"--replay-share: {args.replay_share} is outside [0, 1)")
-    config = replace(DEFAULTS, train=train, workers=args.workers, replay_share=args.replay_share,
-                     replay_dir=str(args.replay_dir) if args.replay_dir else None, placement=args.placement)
+    config = replace(recipe, train=train, workers=args.workers, replay_share=args.replay_share,
+                     replay_dir=str(args.replay_dir) if args.replay_dir else None)
     res = adapt(hole, args.points, args.model, args.out, seed=args.seed, config=config,
                 progress=not args.no_progress)
     print(f"adapted to {hole.name} on {args.points} points ({args.placement}): "

@@ -9,7 +9,7 @@ from pathlib import Path
 import torch
 
 from devices.errors import ConfigError
-from skills.adaptation import SHIPPED_MODEL, AdaptConfig
+from skills.adaptation import ADAPT_RECIPES, SHIPPED_MODEL
 from skills.transfer import (
     PAPER_FRACTIONS,
     TransferConfig,
@@ -70,8 +70,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     q.add_argument("--holes", default="x-15,round-15", help="comma-separated hole names")
     q.add_argument("--points", type=int, default=16, metavar="K")
     q.add_argument("--seeds", type=int, default=DEFAULTS.seeds)
-    q.add_argument("--steps", type=int, default=AdaptConfig().train.steps,
-                   help="training steps of every run (default: what `pegskill adapt` uses)")
+    q.add_argument("--steps", type=int, default=ADAPT_RECIPES["grid"].train.steps,
+                   help="training steps of every run (default: what `pegskill adapt --placement grid` "
+                        "uses: these points spread over the whole grid)")
     q.add_argument("--model", type=Path, default=SHIPPED_MODEL, help="pretrained checkpoint")
     q.add_argument("--workers", type=int, default=DEFAULTS.workers, help="parallel runs")
     q.add_argument("--replay-dir", type=Path, default=None, metavar="DIR",

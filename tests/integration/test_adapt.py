@@ -69,6 +69,7 @@ def test_adapted_model_path_caches_per_hole_points_seed_and_base(
 ) -> None:
     monkeypatch.setenv("PEGSKILL_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setattr(adaptation, "DEFAULT_ADAPT", FAST)
+    monkeypatch.setattr(adaptation, "ADAPT_RECIPES", {"disc": FAST, "grid": replace(FAST, placement="grid")})
     hole = get_hole("x-15")
     first = adaptation.adapted_model_path(hole, points=2, base=base, seed=0)
     assert first.parent == tmp_path / "cache" / "adapted"

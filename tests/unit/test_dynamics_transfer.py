@@ -15,7 +15,7 @@ from policies.checkpoint import save_checkpoint
 from policies.data import analytic_grid_dataset
 from policies.dynamics import LSTMConfig
 from policies.training import TrainConfig, new_model
-from skills.adaptation import AdaptConfig, replay_share_for, spread_indices
+from skills.adaptation import ADAPT_RECIPES, AdaptConfig, replay_share_for, spread_indices
 from skills.transfer import TransferConfig, TransferJob, points_needed, run_job, summarise
 
 
@@ -144,10 +144,13 @@ def test_replay_mixes_the_training_grids_into_fine_tuning(tmp_path: Path) -> Non
 
 
 def test_replay_share_shrinks_as_the_new_hole_gets_points() -> None:
-    cfg = AdaptConfig()
+    cfg = ADAPT_RECIPES["grid"]
     shares = [cfg.share_for(k) for k in (1, 2, 16, 32, 81)]
     assert shares == sorted(shares, reverse=True)
     assert cfg.share_for(32) == pytest.approx(0.5) and replay_share_for(16, 16.0) == pytest.approx(0.5)
+    # the start-disc recipe weighs its 16 points against 8 points' worth of prior
+    assert AdaptConfig().share_for(16) == pytest.approx(1 / 3) and AdaptConfig().placement == "disc"
+    assert cfg.placement == "grid" and cfg.train.steps == 400 and AdaptConfig().train.steps == 800
     assert AdaptConfig(replay_share=0.25).share_for(2) == 0.25  # a given share is kept
     # Fine-tuning snaps its trajectories to the sampled points; held-out evaluation never does.
     assert cfg.train.trajectories.snap and not TransferConfig().trajectories.snap
