@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import torch
 
 from devices.errors import ConfigError
-from policies.checkpoint import load_checkpoint
+from policies.checkpoint import checkpoint_provenance, load_checkpoint
 from policies.data import GridDataset
 from policies.rl import SIGMA_RULES, RewardConfig, RLConfig, train_a2c
 
@@ -47,6 +48,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--unit-mm: {args.unit_mm} must be > 0")
     torch.set_num_threads(max(1, args.threads))
     model = load_checkpoint(args.model)
+    if checkpoint_provenance(args.model).get("placement") == "disc":
+        print(f"warning: {args.model}: adapted on points within the start disc; the RL policy "
+              "learns better inside a model adapted with `pegskill adapt --placement grid` "
+              "(docs/results/control/README.md)", file=sys.stderr)
     dataset = GridDataset.load(args.dataset or args.model.with_suffix(".npz"))
     cfg = RLConfig(updates=args.updates, batch=args.batch, unit_m=args.unit_mm * 1e-3,
                    reward=RewardConfig(sigma_rule=args.sigma_rule))

@@ -192,7 +192,13 @@ def test_train_rl_cli_writes_a_loadable_policy(tmp_path, capsys) -> None:  # typ
     model_rule = tmp_path / "rl-model.pt"
     assert main([*argv[:4], str(model_rule), *argv[5:], "--sigma-rule", "model"]) == 0
     assert RLPolicy.load(model_rule).meta["config"]["reward"]["sigma_rule"] == "model"
-    capsys.readouterr()
+    assert "warning" not in capsys.readouterr().err
+    # a model adapted on start-disc points trains, with a warning naming the grid placement
+    disc = tmp_path / "disc.pt"
+    save_checkpoint(LSTMDynamics(state_mean=s.mean(0), state_std=s.std(0)), disc, placement="disc")
+    data.save(disc.with_suffix(".npz"))
+    assert main([*argv[:2], str(disc), "--out", str(tmp_path / "rl-disc.pt"), *argv[5:]]) == 0
+    assert "--placement grid" in capsys.readouterr().err
     bad = tmp_path / "bad.pt"
     assert main(["train-rl", "--model", str(model_path), "--out", str(bad), "--updates", "0"]) == 2
     assert main(["train-rl", "--model", str(tmp_path / "none.pt"), "--out", str(bad)]) == 2
