@@ -43,6 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--placement", choices=PLACEMENTS, default=DEFAULTS.placement,
                    help="where the points go: 'disc', within the 2.5 mm start disc (for mpc and nn; "
                         "the default), or 'grid', over the whole 9 x 9 grid (for rl)")
+    p.add_argument("--disc-radius-mm", type=float, default=DEFAULTS.disc_radius_m * 1e3,
+                   help="the disc of --placement disc: the rough alignment's largest error "
+                        f"(default {DEFAULTS.disc_radius_m * 1e3:g}, the paper's 2 +/- 0.5 mm)")
     p.add_argument("--model", type=Path, default=SHIPPED_MODEL, metavar="MODEL",
                    help="pretrained checkpoint (default: the shipped one)")
     p.add_argument("--out", type=Path, required=True, metavar="MODEL2", help="fine-tuned checkpoint to write")
@@ -70,7 +73,9 @@ def run(args: argparse.Namespace) -> int:
     n = DEFAULTS.grid * DEFAULTS.grid
     if not 1 <= args.points <= n:
         raise ConfigError(f"--points: {args.points} is outside 1..{n} (a {n}-point grid)")
-    recipe = ADAPT_RECIPES[args.placement]
+    if not args.disc_radius_mm > 0:
+        raise ConfigError(f"--disc-radius-mm: {args.disc_radius_mm} must be > 0")
+    recipe = replace(ADAPT_RECIPES[args.placement], disc_radius_m=args.disc_radius_mm * 1e-3)
     steps = recipe.train.steps if args.steps is None else args.steps
     if steps < 1:
         raise ConfigError(f"--steps: {steps} must be >= 1")

@@ -107,3 +107,22 @@ def test_cli_adapt_refuses_bad_points_and_unknown_hole(base: Path, tmp_path: Pat
     assert main(["adapt", "--hole", "x-15", "--points", "0", "--model", str(base), "--out", str(out)]) == 2
     assert main(["adapt", "--hole", "no-such-hole", "--model", str(base), "--out", str(out)]) == 2
     assert not out.exists()
+
+
+def test_cli_adapt_places_the_points_as_asked(base: Path, tmp_path: Path) -> None:
+    out = tmp_path / "disc.pt"
+    argv = ["adapt", "--hole", "round-15", "--points", "5", "--model", str(base), "--steps", "5",
+            "--workers", "1", "--no-progress"]
+    assert main([*argv, "--disc-radius-mm", "1.0", "--out", str(out)]) == 0
+    disc = GridDataset.load(out.with_suffix(".npz"))
+    # the centre and its four 1 mm neighbours: all the points of a 1 mm disc
+    assert sorted(map(tuple, np.round(disc.offsets_m * 1e3).astype(int).tolist())) == [
+        (-1, 0), (0, -1), (0, 0), (0, 1), (1, 0)]
+    assert checkpoint_provenance(out)["placement"] == "disc"
+    grid = tmp_path / "grid.pt"
+    assert main([*argv, "--placement", "grid", "--out", str(grid)]) == 0
+    spread = GridDataset.load(grid.with_suffix(".npz"))
+    assert np.abs(spread.offsets_m).max() == pytest.approx(0.004)  # out to the grid's corners
+    assert checkpoint_provenance(grid)["train_config"]["steps"] == 5
+    assert main([*argv, "--disc-radius-mm", "0", "--out", str(tmp_path / "bad.pt")]) == 2
+    assert not (tmp_path / "bad.pt").exists()
