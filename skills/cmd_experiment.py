@@ -9,7 +9,7 @@ from pathlib import Path
 import torch
 
 from devices.errors import ConfigError
-from skills.adaptation import ADAPT_RECIPES, SHIPPED_MODEL
+from skills.adaptation import ADAPT_RECIPES, PLACEMENTS, SHIPPED_MODEL
 from skills.transfer import (
     PAPER_FRACTIONS,
     TransferConfig,
@@ -53,6 +53,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--eval-every", type=int, default=DEFAULTS.eval_every)
     t.add_argument("--threshold", type=float, default=None,
                    help="error for the points-needed count (default: what scratch reaches at 100 %%)")
+    t.add_argument("--placement", choices=PLACEMENTS, default=DEFAULTS.placement,
+                   help="where a fraction's points go: the 2.5 mm start disc first, as `pegskill adapt` "
+                        "places them (default), or spread over the whole grid")
     t.add_argument("--model", type=Path, default=SHIPPED_MODEL, help="pretrained checkpoint")
     t.add_argument("--workers", type=int, default=DEFAULTS.workers, help="parallel runs")
     t.add_argument("--replay-dir", type=Path, default=None, metavar="DIR",
@@ -63,7 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     q = studies.add_parser(
         "prediction", help="fine-tuned vs scratch vs reference predictors on K points (paper: 16)",
-        description="For each hole and seed, fine-tune the pretrained model on K spread grid points and "
+        description="For each hole and seed, fine-tune the pretrained model on K grid points and "
         "train one from scratch with the same budget; print the paper's error of both beside the "
         "no-change and nearest-neighbour predictors, on the same held-out trajectories of the full grid.",
     )
@@ -73,6 +76,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     q.add_argument("--steps", type=int, default=ADAPT_RECIPES["grid"].train.steps,
                    help="training steps of every run (default: what `pegskill adapt --placement grid` "
                         "uses: these points spread over the whole grid)")
+    q.add_argument("--placement", choices=PLACEMENTS, default=DEFAULTS.placement,
+                   help="where the K points go (default: the start disc)")
     q.add_argument("--model", type=Path, default=SHIPPED_MODEL, help="pretrained checkpoint")
     q.add_argument("--workers", type=int, default=DEFAULTS.workers, help="parallel runs")
     q.add_argument("--replay-dir", type=Path, default=None, metavar="DIR",
@@ -94,7 +99,8 @@ def run_transfer(args: argparse.Namespace) -> int:
             raise ConfigError(f"{name}: {value} must be >= 1")
     config = TransferConfig(holes=holes, fractions=args.fractions, seeds=args.seeds, steps=args.steps,
                             eval_every=args.eval_every, threshold=args.threshold, workers=args.workers,
-                            replay_dir=str(args.replay_dir) if args.replay_dir else None)
+                            replay_dir=str(args.replay_dir) if args.replay_dir else None,
+                            placement=args.placement)
     result = run_study(config, args.model, args.out, progress=not args.no_progress)
     print(format_summary(result["summary"]))
     print(f"wrote {args.out / 'transfer.json'} and {', '.join(Path(p).name for p in result['plots'])} "
@@ -116,7 +122,7 @@ def run_prediction(args: argparse.Namespace) -> int:
         raise ConfigError(f"--points: {args.points} is more than the {DEFAULTS.grid ** 2} grid points")
     replay = str(args.replay_dir) if args.replay_dir else None
     config = TransferConfig(holes=holes, seeds=args.seeds, steps=args.steps, eval_every=args.steps,
-                            workers=args.workers, replay_dir=replay)
+                            workers=args.workers, replay_dir=replay, placement=args.placement)
     result = prediction_table(config, args.model, args.out, args.points, progress=not args.no_progress)
     print(format_prediction(result["table"], args.points))
     print(f"wrote {args.out / 'prediction.json'} ({result['wall_s']:.0f} s)")

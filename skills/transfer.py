@@ -6,10 +6,9 @@ batch), train on the chosen points and track the paper's error on held-out traje
 the full ground-truth grid. Every run is a pure function of (config, job) (`run_job`),
 mapped through the project's one executor seam (`skills.sampling`).
 
-The points of a fraction are `round(fraction * N*N)` (at least 1), chosen by
-`skills.adaptation.spread_indices` (centre first, spread over the whole grid, seeded: the
-paper's error covers trajectories over all of it, where the controllers' adaptation puts
-its points in the start disc, `AdaptConfig.placement`). The study subsets the
+The points of a fraction are `round(fraction * N*N)` (at least 1), placed as the
+controllers' adaptation places them (`TransferConfig.placement`: the start disc first, then
+the rest of the grid; centre first, seeded). The study subsets the
 cached full ground-truth grid rather than re-probing: the sim is deterministic with noise
 off, so a probe at a grid point gives the same state either way.
 """
@@ -34,7 +33,7 @@ from policies.io import atomic_path, atomic_write_text
 from policies.metrics import N_EVAL_TRAJECTORIES, eval_trajectories, evaluate
 from policies.predictors import ModelPredictor, NearestNeighbourPredictor, NoChangePredictor
 from policies.training import TrainConfig, new_model, train
-from skills.adaptation import DEFAULT_GRID, DEFAULT_RANGE_M, replay_grids, replay_share_for, spread_indices
+from skills.adaptation import DEFAULT_GRID, DEFAULT_RANGE_M, AdaptConfig, replay_grids, replay_share_for
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +69,13 @@ class TransferConfig:
         threshold: error the "points needed" count is read at; None: per hole, the error
             the scratch model reaches with the largest fraction (all points by default), so
             the count says how many points the pretrained model needs to match it.
+        placement: where a fraction's points go (`skills.adaptation.AdaptConfig.placement`):
+            `disc` (default), the 21 points of the 2.5 mm start disc first, as the
+            controllers' adaptation places them, then spread over the rest of the grid;
+            `grid`, spread over the whole grid. Near the hole the state changes fastest and
+            far from it the peg meets flat board, which the prior already predicts: on
+            x-15 (3 seeds) the pretrained model reached the scratch model's all-points
+            error with 13.3 points with `disc`, 33 with `grid`.
         grid: N of the N x N grid.
         range_m: the grid's half-range.
         trajectories: the trajectory generator.
@@ -90,10 +96,16 @@ class TransferConfig:
     eval_every: int = 50
     eval_trajectories: int = N_EVAL_TRAJECTORIES
     threshold: float | None = None
+    placement: str = "disc"
     grid: int = DEFAULT_GRID
     range_m: float = DEFAULT_RANGE_M
     trajectories: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     workers: int = 2
+
+    def point_indices(self, k: int, seed: int) -> list[int]:
+        """The K flat grid indices of a run (centre first), placed by `placement`."""
+        placed = AdaptConfig(placement=self.placement, grid=self.grid, range_m=self.range_m)
+        return placed.point_indices(k, seed)
 
     def points(self, fraction: float) -> int:
         """Number of grid points of a fraction."""
@@ -136,7 +148,7 @@ def run_job(job: TransferJob) -> dict[str, Any]:
     cfg = job.config
     gt = GridDataset.load(job.ground_truth)
     k = cfg.points(job.fraction)
-    sub = gt.subset(spread_indices(k, cfg.grid, job.seed))
+    sub = gt.subset(cfg.point_indices(k, job.seed))
     held_out = eval_trajectories(gt, cfg.eval_trajectories, seed=job.seed, config=cfg.trajectories)
     lr = cfg.lr_pretrained if job.init == "pretrained" else cfg.lr_scratch
     training = replace(cfg.trajectories, snap=cfg.snap_training)
