@@ -9,7 +9,7 @@ from pathlib import Path
 import torch
 
 from devices.errors import ConfigError
-from skills.adaptation import ADAPT_RECIPES, PLACEMENTS, SHIPPED_MODEL
+from skills.adaptation import PLACEMENTS, SHIPPED_MODEL
 from skills.transfer import (
     PAPER_FRACTIONS,
     TransferConfig,
@@ -73,9 +73,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     q.add_argument("--holes", default="x-15,round-15", help="comma-separated hole names")
     q.add_argument("--points", type=int, default=16, metavar="K")
     q.add_argument("--seeds", type=int, default=DEFAULTS.seeds)
-    q.add_argument("--steps", type=int, default=ADAPT_RECIPES["grid"].train.steps,
-                   help="training steps of every run (default: what `pegskill adapt --placement grid` "
-                        "uses: these points spread over the whole grid)")
+    q.add_argument("--steps", type=int, default=DEFAULTS.steps,
+                   help=f"training steps of every run (default: the transfer study's {DEFAULTS.steps})")
     q.add_argument("--placement", choices=PLACEMENTS, default=DEFAULTS.placement,
                    help="where the K points go (default: the start disc)")
     q.add_argument("--model", type=Path, default=SHIPPED_MODEL, help="pretrained checkpoint")

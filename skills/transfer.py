@@ -51,9 +51,10 @@ class TransferConfig:
         holes: unseen holes (catalogue names).
         fractions: fractions of the grid's points to train on.
         seeds: seeds per (hole, fraction, init): 0..seeds-1.
-        steps: training steps of every run (the same budget for both inits): the
-            whole-grid recipe's 400 (`skills.adaptation.ADAPT_RECIPES["grid"]`), which keeps
-            the default study (126 runs) near 9 minutes on two cores.
+        steps: training steps of every run (the same budget for both inits). 400, as the
+            whole-grid adaptation (`skills.adaptation.ADAPT_RECIPES["grid"]`; the disc
+            recipe of `pegskill adapt` trains 800), which keeps the default study (126 runs)
+            within a few minutes on two cores.
         batch_size: trajectories per step.
         lr_pretrained: fine-tuning learning rate.
         replay_share: share of each fine-tuning batch from the training grids (see
