@@ -160,7 +160,8 @@ class AdaptConfig:
             With 16 points on the 1 mm grid, `grid` leaves no point between the centre and
             about 2.5 mm, where every trial starts: there MPC's first move fell 0.97 mm
             short on round-15 (dense argmin of the model's cost, 30 starts; `disc`: 0.41 mm)
-            and Table I's MPC took 1.4-2.1 moves per success with `disc` against 1.7-2.6.
+            and Table I's MPC took 1.23-2.11 moves per success with `disc` against
+            1.65-2.60 (same recipe; 1.17-1.84 with the disc recipe of `ADAPT_RECIPES`).
             The RL policy learns better inside a `grid` model (`POLICY_PLACEMENT`).
         disc_radius_m: the disc of the `disc` placement (2.5 mm: the 2 +/- 0.5 mm start).
         grid: N of the N x N grid the points are taken from.
@@ -211,8 +212,8 @@ class AdaptConfig:
 #: prior and train longer. Table I's MPC, 100 trials per hole, seeds 0 / 1: 8 prior points
 #: and 800 steps took 1.17-1.84 / 1.18-1.71 moves per success and 8.0-12.4 / 8.2-11.2 s of
 #: robot time, 32 and 400 took 1.23-2.11 / 1.30-2.03 moves and 9.6-13.7 / 9.7-13.2 s (all
-#: 0.97-1.00 success; no replay at all lost hexagon-15: 0.87). `grid`: the recipe the
-#: transfer study and the RL policy were measured with.
+#: 0.97-1.00 success; no replay at all lost hexagon-15: 0.87). `grid`: the recipe the RL
+#: policy was measured with (the transfer study trains with its replay share and steps).
 ADAPT_RECIPES: dict[str, AdaptConfig] = {
     "disc": AdaptConfig(),
     "grid": AdaptConfig(
