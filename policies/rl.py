@@ -125,6 +125,21 @@ class RLConfig:
         gamma: discount.
         entropy_coef: weight of the entropy bonus.
         value_coef: weight of the critic's loss.
+        obs_noise: noise on what the actor and the critic read during training (never on the
+            dynamics or the reward): Gaussian, per normalised state dimension, with a std of
+            this times the hole's state spread (`state_spread`). The model's states are those
+            of sampled points; a real probe between them reads something else: at 30 random
+            points 0.8-2.5 mm from the hole, the measured state lay a median 3.2 / 3.7 / 1.3
+            (normalised) from its nearest grid point's state on ellipse-15 / round-15 / x-15,
+            more than 1 mm neighbours differ (2.4 / 1.4 / 0.5). A policy trained on the exact
+            states steers by differences the real ones do not keep. Relative, because the
+            spreads differ threefold between holes (0.36-1.05). With 1.0 (RL seeds 0 / 1 in
+            the same whole-grid models, 100 trials each; a first implementation drawing the
+            actor's and critic's noise apart): round-15 0.99 / 1.00 (without noise 0.99 /
+            0.98), ellipse-15 0.99 / 0.99 (0.95 / 0.95), x-15 0.96 / 0.99 (1.00 / 0.86),
+            hexagon-15 and square-15 1.00 / 1.00, triangle-15 0.99 / 1.00. A fixed std of
+            1.0 instead: x-15 0.94 / 0.97, hexagon-15 0.98 / 0.97; of 2.0: square-15 0.93 /
+            0.91. 0: off.
         reward: the reward's settings.
     """
 
@@ -139,7 +154,12 @@ class RLConfig:
     gamma: float = 0.95
     entropy_coef: float = 0.01
     value_coef: float = 0.5
+    obs_noise: float = 1.0
     reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        if not self.obs_noise >= 0:
+            raise ValueError(f"obs_noise must be >= 0, got {self.obs_noise}")
 
 
 class Normaliser:
@@ -386,6 +406,24 @@ class TrainResult:
     wall_s: float
 
 
+def state_spread(dataset: GridDataset, norm: Normaliser) -> float:
+    """Per-dimension rms spread of the sampled non-inserted states, normalised.
+
+    sqrt(mean ||z_i - mean z||^2 / 30): how much the hole's states differ from one another
+    in the units the policy reads (0.36-1.05 on the six Table I holes' 16-point datasets).
+    """
+    keep = ~np.asarray(dataset.inserted, dtype=bool)
+    z = norm(np.asarray(dataset.states)[keep] if keep.any() else np.asarray(dataset.states))
+    return float(np.sqrt(((z - z.mean(axis=0)) ** 2).sum(axis=1).mean() / STATE_DIM))
+
+
+def noisy_observation(z: torch.Tensor, std: float, generator: torch.Generator) -> torch.Tensor:
+    """What the actor and critic read in training: `z` plus N(0, std^2) per dimension."""
+    if std <= 0:
+        return z
+    return z + std * torch.randn(z.shape, generator=generator, device=z.device, dtype=z.dtype)
+
+
 def train_a2c(model: DynamicsModel, dataset: GridDataset, config: RLConfig | None = None,
               seed: int = 0, device: torch.device | str = "cpu", progress: bool = False) -> TrainResult:
     """Train the actor-critic on batches of imagined episodes; the dynamics stays fixed.
@@ -406,7 +444,11 @@ def train_a2c(model: DynamicsModel, dataset: GridDataset, config: RLConfig | Non
     dev = torch.device(device)
     torch.manual_seed(seed)
     gen = torch.Generator(device=dev).manual_seed(seed)
+    # Its own stream, so the noise leaves the episodes (starts, burn-in, actions' draws) as
+    # they would be without it.
+    noise_gen = torch.Generator(device=dev).manual_seed(seed + 1)
     env = ImaginedEpisodes(model, dataset, cfg, dev)
+    noise_std = cfg.obs_noise * state_spread(dataset, env.norm) if cfg.obs_noise > 0 else 0.0
     actor = mlp(STATE_DIM, cfg.hidden, len(DIRECTIONS)).to(dev)
     critic = mlp(STATE_DIM, cfg.hidden, 1).to(dev)
     opt = torch.optim.Adam([*actor.parameters(), *critic.parameters()], lr=cfg.lr)
@@ -424,20 +466,21 @@ def train_a2c(model: DynamicsModel, dataset: GridDataset, config: RLConfig | Non
         reached = torch.zeros(b, device=dev)
         logps, values, rewards, masks, ents = [], [], [], [], []
         for _ in range(horizon):
-            logits = actor(z)
+            obs = noisy_observation(z, noise_std, noise_gen)
+            logits = actor(obs)
             dist = torch.distributions.Categorical(logits=logits)
             a = torch.multinomial(dist.probs, 1, generator=gen)[:, 0]
             nxt, r, done = env.step(a)
             logps.append(dist.log_prob(a))
             ents.append(dist.entropy())
-            values.append(critic(z)[:, 0])
+            values.append(critic(obs)[:, 0])
             rewards.append(r * alive)
             masks.append(alive)
             reached = reached + done.float() * alive
             alive = alive * (~(done | env.left)).float()
             z = env.normalise(nxt).clamp(-10, 10)
         with torch.no_grad():
-            ret = critic(z)[:, 0] * alive
+            ret = critic(noisy_observation(z, noise_std, noise_gen))[:, 0] * alive
         returns = []
         for t in reversed(range(horizon)):
             ret = rewards[t] + cfg.gamma * ret * (masks[t + 1] if t + 1 < horizon else alive)
@@ -466,8 +509,8 @@ def train_a2c(model: DynamicsModel, dataset: GridDataset, config: RLConfig | Non
                 bar.set_postfix(success=f"{succ:.2f}")  # type: ignore[attr-defined]
     wall = time.monotonic() - t0
     policy = RLPolicy(actor.cpu().eval(), env.norm, cfg.unit_m, hidden=cfg.hidden,
-                      meta={"config": asdict(cfg), "sigma": env.sigma, "seed": seed,
-                            "hole": dataset.hole_name, "train_wall_s": wall,
+                      meta={"config": asdict(cfg), "sigma": env.sigma, "obs_noise_std": noise_std,
+                            "seed": seed, "hole": dataset.hole_name, "train_wall_s": wall,
                             "final_imagined_success": history[-1]["success"] if history else 0.0})
     return TrainResult(policy, history, wall)
 

@@ -35,6 +35,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--unit-mm", type=float, default=DEFAULTS.unit_m * 1e3, help="move unit (mm)")
     p.add_argument("--sigma-rule", choices=SIGMA_RULES, default=DEFAULTS.reward.sigma_rule,
                    help="how the reward's goal radius is set (see policies.rl.RewardConfig)")
+    p.add_argument("--obs-noise", type=float, default=DEFAULTS.obs_noise, metavar="STD",
+                   help="noise on the states the policy reads in training, as a multiple of the "
+                   "hole's state spread (see policies.rl.RLConfig; 0: off)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -46,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--updates {args.updates} and --batch {args.batch} must be >= 1")
     if not args.unit_mm > 0:
         raise ConfigError(f"--unit-mm: {args.unit_mm} must be > 0")
+    if not args.obs_noise >= 0:
+        raise ConfigError(f"--obs-noise: {args.obs_noise} must be >= 0")
     torch.set_num_threads(max(1, args.threads))
     model = load_checkpoint(args.model)
     if checkpoint_provenance(args.model).get("placement") == "disc":
@@ -54,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
               "(docs/results/control/README.md)", file=sys.stderr)
     dataset = GridDataset.load(args.dataset or args.model.with_suffix(".npz"))
     cfg = RLConfig(updates=args.updates, batch=args.batch, unit_m=args.unit_mm * 1e-3,
-                   reward=RewardConfig(sigma_rule=args.sigma_rule))
+                   obs_noise=args.obs_noise, reward=RewardConfig(sigma_rule=args.sigma_rule))
     res = train_a2c(model, dataset, cfg, seed=args.seed, progress=not args.no_progress)
     res.policy.meta["model"] = str(args.model)
     res.policy.save(args.out)

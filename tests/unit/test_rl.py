@@ -192,6 +192,10 @@ def test_train_rl_cli_writes_a_loadable_policy(tmp_path, capsys) -> None:  # typ
     model_rule = tmp_path / "rl-model.pt"
     assert main([*argv[:4], str(model_rule), *argv[5:], "--sigma-rule", "model"]) == 0
     assert RLPolicy.load(model_rule).meta["config"]["reward"]["sigma_rule"] == "model"
+    quiet = tmp_path / "rl-quiet.pt"
+    assert main([*argv[:4], str(quiet), *argv[5:], "--obs-noise", "0"]) == 0
+    assert RLPolicy.load(quiet).meta["config"]["obs_noise"] == 0.0
+    assert policy.meta["config"]["obs_noise"] == RLConfig().obs_noise
     assert "warning" not in capsys.readouterr().err
     # a model adapted on start-disc points trains, with a warning naming the grid placement
     disc = tmp_path / "disc.pt"
@@ -202,9 +206,11 @@ def test_train_rl_cli_writes_a_loadable_policy(tmp_path, capsys) -> None:  # typ
     bad = tmp_path / "bad.pt"
     assert main(["train-rl", "--model", str(model_path), "--out", str(bad), "--updates", "0"]) == 2
     assert main(["train-rl", "--model", str(tmp_path / "none.pt"), "--out", str(bad)]) == 2
+    assert main(["train-rl", "--model", str(model_path), "--out", str(bad), "--obs-noise", "-1"]) == 2
     assert not bad.exists()
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all(line.startswith("pegskill train-rl: error:") for line in err)
+    assert len(err) == 3 and "--obs-noise" in err[2]
+    assert all(line.startswith("pegskill train-rl: error:") for line in err)
 
 
 def test_leaving_the_sampled_square_is_penalised_and_ends_the_episode() -> None:
@@ -225,3 +231,61 @@ def test_leaving_the_sampled_square_is_penalised_and_ends_the_episode() -> None:
     free.offset = torch.tensor([[0.001, 0.0]])
     _, r2, _ = free.step(torch.tensor([east]))
     assert not free.left.any() and r2[0] == pytest.approx(-0.02)
+
+
+def test_noisy_observation_adds_the_asked_spread() -> None:
+    from policies.rl import noisy_observation, state_spread
+
+    model = LinearFieldDynamics()
+    data = grid_dataset(model)
+    norm = Normaliser.for_model(model, data)
+    z_all = norm(data.states[~data.inserted])
+    want = np.sqrt(((z_all - z_all.mean(0)) ** 2).sum(1).mean() / 30)
+    assert state_spread(data, norm) == pytest.approx(want)
+    # twice the field, twice the spread
+    wide = grid_dataset(model)
+    wide.states = 2.0 * (wide.states - norm.mean) + norm.mean
+    assert state_spread(wide, norm) == pytest.approx(2.0 * want)
+
+    z = torch.zeros(4000, 30)
+    gen = torch.Generator().manual_seed(0)
+    assert noisy_observation(z, 0.0, gen) is z
+    d = noisy_observation(z, 0.5, gen)
+    assert abs(float(d.mean())) < 0.01 and float(d.std()) == pytest.approx(0.5, rel=0.02)
+    with pytest.raises(ValueError, match="obs_noise"):
+        RLConfig(obs_noise=-0.1)
+
+
+def test_obs_noise_reaches_what_the_actor_reads_not_the_episodes(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    import policies.rl as rl
+
+    seen: list[list[torch.Tensor]] = []
+    plain = rl.mlp
+
+    class Recording(torch.nn.Module):
+        def __init__(self, net: torch.nn.Module, log: list[torch.Tensor]) -> None:
+            super().__init__()
+            self.net, self.log = net, log
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            self.log.append(x.detach().clone())
+            return self.net(x)
+
+    def recording_mlp(n_in: int, hidden: int, n_out: int) -> torch.nn.Module:
+        net = plain(n_in, hidden, n_out)
+        if n_out == len(DIRECTIONS):  # the actor
+            seen.append([])
+            return Recording(net, seen[-1])
+        return net
+
+    monkeypatch.setattr(rl, "mlp", recording_mlp)
+    model = LinearFieldDynamics()
+    data = grid_dataset(model)
+    for noise in (0.0, 0.7):
+        train_a2c(model, data, RLConfig(updates=1, batch=512, max_steps=2, obs_noise=noise), seed=3)
+    clean, noisy = seen[0][0], seen[1][0]  # the first look at the same imagined starts
+    d = noisy - clean
+    spread = rl.state_spread(data, Normaliser.for_model(model, data))
+    assert 0.1 < spread < 10.0
+    assert float(d.std()) == pytest.approx(0.7 * spread, rel=0.05)
+    assert abs(float(d.mean())) < 0.02
