@@ -72,6 +72,8 @@ class Runtime:
             preferred by `policy` over the hole's (a controller adapted on other points).
         policy_datasets: (policy name, hole name) -> the points that checkpoint was
             adapted on.
+        policy_files: (policy name, hole name) -> a trained policy file (the RL policy)
+            to load instead of training one inside the model.
         policy_factory: `make_policy`-compatible factory.
         policy_options: extra keyword arguments per policy name.
         named_poses: pose name -> TCP pose (base frame), for `MoveTo`.
@@ -89,6 +91,7 @@ class Runtime:
     datasets: dict[str, GridDataset] = field(default_factory=dict)
     policy_model_paths: dict[tuple[str, str], Path] = field(default_factory=dict)
     policy_datasets: dict[tuple[str, str], GridDataset] = field(default_factory=dict)
+    policy_files: dict[tuple[str, str], Path] = field(default_factory=dict)
     policy_factory: Callable[..., Policy] = _default_policy_factory
     policy_options: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     named_poses: dict[str, Pose] = field(default_factory=dict)
@@ -153,13 +156,16 @@ class Runtime:
             return cached
         model = self.model(hole, model_path)
         dataset = self.policy_datasets.get((name, hole))
+        options = dict(self.policy_options.get(name, {}))
+        if (name, hole) in self.policy_files:
+            options["policy_path"] = str(self.policy_files[(name, hole)])
         built = self.policy_factory(
             name,
             model,
             dataset if dataset is not None else self.dataset(hole),
             limits or MoveLimits(),
             self.seed,
-            **dict(self.policy_options.get(name, {})),
+            **options,
         )
         with self._lock:
             self._policies[key] = built

@@ -7,7 +7,9 @@ pessimistic; the targets are MPC <= 10 ms median and <= 20 ms p99 per step, RL t
     python benchmarks/control.py --json control.json [--model ADAPTED.pt] [--threads 2]
 
 Without `--model` it uses an `LSTMDynamics` of the shipped architecture with its initial
-weights (planning cost does not depend on the weights) over the analytic grid dataset.
+weights (planning cost does not depend on the weights) over the analytic grid dataset. The
+RL policy is trained as the evaluation trains it, one actor in each of `--rl-members`
+models (the same model M times here: the cost does not depend on the weights either).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from policies.data import GridDataset, analytic_grid_dataset  # noqa: E402
 from policies.dynamics import LSTMDynamics  # noqa: E402
 from policies.mpc import make_cem_policy  # noqa: E402
-from policies.rl import RLConfig, train_a2c  # noqa: E402
+from policies.rl import RLConfig, train_ensemble  # noqa: E402
 
 
 def percentiles(samples_s: list[float]) -> dict[str, float]:
@@ -72,10 +74,11 @@ def bench_mpc(model: LSTMDynamics, dataset: GridDataset, plans: int, seed: int,
     return out
 
 
-def bench_rl(model: LSTMDynamics, dataset: GridDataset, updates: int, seed: int) -> dict[str, float]:
-    """Train with the default config (or `updates`), then time `RLPolicy.act`."""
+def bench_rl(model: LSTMDynamics, dataset: GridDataset, updates: int, seed: int,
+             members: int = 3) -> dict[str, float]:
+    """Train `members` actors with the default config (or `updates`), then time `RLPolicy.act`."""
     cfg = RLConfig() if updates <= 0 else RLConfig(updates=updates)
-    res = train_a2c(model, dataset, cfg, seed=seed)
+    res = train_ensemble([model] * members, dataset, cfg, seed=seed)
     policy = res.policy
     rng = np.random.default_rng(seed)
     times = []
@@ -87,9 +90,10 @@ def bench_rl(model: LSTMDynamics, dataset: GridDataset, updates: int, seed: int)
     act = {f"act_{k}": v for k, v in percentiles(times).items()}
     return {
         "train_s": res.wall_s,
+        "members": members,
         "updates": cfg.updates,
         "batch": cfg.batch,
-        "imagined_success": res.history[-1]["success"],
+        "imagined_success": float(np.mean(res.policy.meta["final_imagined_success"])),
         **act,
     }
 
@@ -101,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--plans", type=int, default=300, help="MPC plans to time")
     p.add_argument("--rl-updates", type=int, default=0, help="A2C updates (0: the default config)")
+    p.add_argument("--rl-members", type=int, default=3, help="RL actors (models) to train")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -119,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         "mpc_plan": bench_mpc(model, dataset, args.plans, args.seed),
         "mpc_plan_paper_h6": bench_mpc(model, dataset, max(50, args.plans // 4), args.seed, horizon=6,
                                        rollout="recurrent", num_iterations=5),
-        "rl": bench_rl(model, dataset, args.rl_updates, args.seed),
+        "rl": bench_rl(model, dataset, args.rl_updates, args.seed, args.rl_members),
         "threads": args.threads,
         "model": str(args.model) if args.model else "LSTMDynamics(init)",
         "machine": platform.processor() or platform.machine(),
@@ -136,9 +141,9 @@ def main(argv: list[str] | None = None) -> int:
             "<= 10 / 20 ms",
         ),
         (
-            "RL training (A2C in the dynamics)",
+            f"RL training (A2C in {r['members']} models)",
             f"{r['train_s']:.1f} s",
-            f"{r['updates']} x {r['batch']} ep.",
+            f"{r['updates']} x {r['batch']} ep. each",
             "<= 180 s",
         ),
         ("RL action", f"{r['act_median_ms']:.3f} ms median", f"{r['act_p99_ms']:.3f} ms p99", "<= 1 ms"),

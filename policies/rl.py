@@ -16,7 +16,11 @@ Pieces:
   decorrelated and cheap: one LSTM call steps all of them. stable-baselines3 is not
   installed, and its VecEnv steps environments one Python call at a time, which on 2 cores
   would spend most of the training budget in per-env overhead for the same algorithm.
-- `RLPolicy`: the trained actor as a `Policy` (greedy action), saved and loaded as one file.
+- `train_ensemble`: one actor per dynamics model (models fine-tuned on the same points
+  with different training seeds), combined by averaging their action probabilities. The
+  policy's real success follows the model it was trained in more than its own seed: on
+  ellipse-15's seed-1 points five such models gave 0.84-1.00 (100 trials each).
+- `RLPolicy`: the trained actor(s) as a `Policy` (greedy action), saved and loaded as one file.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import logging
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,7 +55,9 @@ DIRECTION_NAMES = ("E", "S", "W", "N", "NE", "SW", "SE", "NW")
 DIRECTIONS = np.array(
     [[1, 0], [0, -1], [-1, 0], [0, 1], [1, 1], [-1, -1], [1, -1], [-1, 1]], dtype=np.float64
 )
-FORMAT = "pegskill-rl-policy-v1"
+FORMAT = "pegskill-rl-policy-v2"
+#: The single-actor format before ensembles; still read.
+FORMAT_V1 = "pegskill-rl-policy-v1"
 ENV_ID = "pegskill/LearnedDynamics-v0"
 #: How `RewardConfig.sigma_rule` may set the reward's kernel width.
 SIGMA_RULES = ("dataset", "model")
@@ -515,11 +522,34 @@ def train_a2c(model: DynamicsModel, dataset: GridDataset, config: RLConfig | Non
     return TrainResult(policy, history, wall)
 
 
+def train_ensemble(models: Sequence[DynamicsModel], dataset: GridDataset, config: RLConfig | None = None,
+                   seed: int = 0, device: torch.device | str = "cpu", progress: bool = False) -> TrainResult:
+    """`train_a2c` inside each of `models` (same seed), combined into one `RLPolicy`.
+
+    The members should share the dataset and the state normalisation (models fine-tuned
+    from one pretrained checkpoint on the same points); the first model's is used.
+    History rows carry the member's index as `member`.
+    """
+    if not models:
+        raise ValueError("train_ensemble needs at least one dynamics model")
+    results = [train_a2c(m, dataset, config, seed=seed, device=device, progress=progress) for m in models]
+    first = results[0].policy
+    history = [{**row, "member": float(j)} for j, r in enumerate(results) for row in r.history]
+    wall = sum(r.wall_s for r in results)
+    meta = {**first.meta, "members": len(results), "train_wall_s": wall,
+            "final_imagined_success": [r.policy.meta["final_imagined_success"] for r in results]}
+    policy = RLPolicy([r.policy.actors[0] for r in results], first.norm, first.unit_m,
+                      hidden=first.hidden, meta=meta)
+    return TrainResult(policy, history, wall)
+
+
 class RLPolicy(Policy):
-    """The trained actor: the greedy move for the normalised latest state.
+    """The trained actor(s): the greedy move for the normalised latest state.
+
+    Several actors (an ensemble, `train_ensemble`) vote by their mean action probabilities.
 
     Args:
-        actor: MLP 30 -> 8 logits.
+        actor: MLP 30 -> 8 logits, or a sequence of them (same normaliser and unit).
         norm: the state normaliser it was trained with.
         unit_m: the move unit.
         limits: step and workspace limits.
@@ -531,11 +561,14 @@ class RLPolicy(Policy):
 
     name = "rl"
 
-    def __init__(self, actor: nn.Module, norm: Normaliser, unit_m: float, limits: MoveLimits | None = None,
-                 hidden: int = 64, meta: dict[str, Any] | None = None, avoid_revisits: bool = True) -> None:
+    def __init__(self, actor: nn.Module | Sequence[nn.Module], norm: Normaliser, unit_m: float,
+                 limits: MoveLimits | None = None, hidden: int = 64, meta: dict[str, Any] | None = None,
+                 avoid_revisits: bool = True) -> None:
         super().__init__(limits)
         self.avoid_revisits = avoid_revisits
-        self.actor = actor.eval()
+        self.actors = [a.eval() for a in ([actor] if isinstance(actor, nn.Module) else actor)]
+        if not self.actors:
+            raise ValueError("RLPolicy needs at least one actor")
         self.norm = norm
         self.unit_m = float(unit_m)
         self.hidden = hidden
@@ -547,10 +580,15 @@ class RLPolicy(Policy):
         """Stateless and greedy: nothing to reset (the goal was fixed at training)."""
 
     @torch.inference_mode()
+    def probabilities(self, z: torch.Tensor) -> torch.Tensor:
+        """(..., 8) action probabilities for normalised states: the actors' mean."""
+        return torch.stack([torch.softmax(a(z), dim=-1) for a in self.actors]).mean(dim=0)
+
+    @torch.inference_mode()
     def action_ranking(self, state: NDArray[np.float64]) -> NDArray[np.int64]:
         """Indices into `DIRECTIONS`, most probable first, for one physical state."""
         z = ((torch.as_tensor(state, dtype=torch.float32) - self._mean) / self._std).clamp(-10, 10)
-        return torch.argsort(self.actor(z[None])[0], descending=True).numpy()
+        return torch.argsort(self.probabilities(z[None])[0], descending=True).numpy()
 
     def action_index(self, state: NDArray[np.float64]) -> int:
         """Index into `DIRECTIONS` of the greedy move for one physical state."""
@@ -581,7 +619,7 @@ class RLPolicy(Policy):
         blob = {
             "format": FORMAT, "layout": LAYOUT_NAME, "unit_m": self.unit_m, "hidden": self.hidden,
             "mean": torch.as_tensor(self.norm.mean), "std": torch.as_tensor(self.norm.std),
-            "actor": self.actor.state_dict(), "meta_json": _json(self.meta),
+            "actors": [a.state_dict() for a in self.actors], "meta_json": _json(self.meta),
         }
         with atomic_path(path, suffix=".pt") as tmp:
             torch.save(blob, tmp)
@@ -602,20 +640,27 @@ class RLPolicy(Policy):
             blob = torch.load(p, map_location="cpu", weights_only=True)
         except Exception as e:  # torch raises several types for corrupt files
             raise RLPolicyError(f"{p}: not a readable RL policy ({type(e).__name__})") from e
-        if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        if not isinstance(blob, dict) or blob.get("format") not in (FORMAT, FORMAT_V1):
             raise RLPolicyError(f"{p}: key 'format' is not {FORMAT!r}")
         if blob.get("layout") != LAYOUT_NAME:
             raise RLPolicyError(
                 f"{p}: key 'layout' is {blob.get('layout')!r}, this version reads {LAYOUT_NAME!r}"
             )
         hidden = int(blob["hidden"])
-        actor = mlp(STATE_DIM, hidden, len(DIRECTIONS))
-        try:
-            actor.load_state_dict(blob["actor"])
-        except RuntimeError as e:
-            raise RLPolicyError(f"{p}: key 'actor' does not fit a {hidden}-wide MLP") from e
+        key = "actor" if blob["format"] == FORMAT_V1 else "actors"
+        states = [blob["actor"]] if key == "actor" else blob.get("actors")
+        if not isinstance(states, list) or not states:
+            raise RLPolicyError(f"{p}: key 'actors' is not a non-empty list of actor weights")
+        actors = []
+        for state in states:
+            actor = mlp(STATE_DIM, hidden, len(DIRECTIONS))
+            try:
+                actor.load_state_dict(state)
+            except (RuntimeError, AttributeError) as e:
+                raise RLPolicyError(f"{p}: key {key!r} does not fit a {hidden}-wide MLP") from e
+            actors.append(actor)
         norm = Normaliser(blob["mean"].numpy(), blob["std"].numpy())
-        return cls(actor, norm, float(blob["unit_m"]), limits, hidden, json.loads(blob["meta_json"]))
+        return cls(actors, norm, float(blob["unit_m"]), limits, hidden, json.loads(blob["meta_json"]))
 
 
 def _json(meta: dict[str, Any]) -> str:

@@ -8,7 +8,8 @@ sampled `GridDataset` beside it (`<model>.npz`) and a JSON log (`<model>.json`).
 
 `adapted_model_path` is the cached form every other part calls: the result lives in
 `${PEGSKILL_CACHE_DIR:-~/.cache/pegskill}/adapted/`, keyed by the hole spec, K, the seed,
-the base model's hash and the fine-tuning config.
+the base model's hash and the fine-tuning config. `adapted_member_paths` adds models
+fine-tuned on the same points with other training seeds (the RL policy's ensemble).
 """
 
 from __future__ import annotations
@@ -121,6 +122,19 @@ PLACEMENTS = ("disc", "grid")
 #: dataset-rule goal radius shrinks with the 1 mm neighbours of the centre, so imagined
 #: episodes rarely reach the goal (0.27 of them after training on round-15).
 POLICY_PLACEMENT: dict[str, str] = {"mpc": "disc", "nn": "disc", "rl": "grid"}
+#: How many models each controller is trained in (`adapted_member_paths`): all of them are
+#: fine-tuned on the same K points, with different training seeds. The RL policy is one
+#: actor per model (`policies.rl.train_ensemble`). Where the real success of an RL policy
+#: fell short it followed the model more than the RL seed: on ellipse-15's seed-1 points
+#: five fine-tuning seeds gave 0.84 / 0.93 / 1.00 / 0.91 / 0.87, three RL seeds in the
+#: first model 0.82 / 0.84 / 0.65 (100 trials each). Three members against one RL seed
+#: (RL seeds 0 / 1 = the points' seed; round, square, triangle, ellipse, hexagon, x-15):
+#: seed 0 0.99 / 0.99 / 0.98 / 0.99 / 0.98 / 1.00 against 1.00 / 1.00 / 0.98 / 0.98 / 0.83 /
+#: 1.00, seed 1 1.00 / 1.00 / 0.98 / 0.93 / 0.99 / 0.97 against 1.00 / 1.00 / 0.96 / 0.84 /
+#: 0.93 / 0.99. Three RL seeds in one model instead gave ellipse-15 0.77 at seed 1.
+POLICY_MEMBERS: dict[str, int] = {"rl": 3}
+#: Member j > 0 is fine-tuned with training seed `seed + MEMBER_SEED_STRIDE * j`.
+MEMBER_SEED_STRIDE = 1000
 
 
 def placement_for(policy: str) -> str:
@@ -329,6 +343,7 @@ def adapt(
     config: AdaptConfig | None = None,
     progress: bool = False,
     dataset: GridDataset | None = None,
+    member: int = 0,
 ) -> AdaptResult:
     """Sample K points on `hole`, fine-tune `base` on them, write `out` (+ .npz, .json).
 
@@ -341,6 +356,8 @@ def adapt(
         config: fine-tuning parameters.
         progress: show progress bars.
         dataset: already-sampled points to use instead of sampling (e.g. from a real cell).
+        member: an ensemble member's index: the fine-tuning is seeded with
+            `seed + MEMBER_SEED_STRIDE * member` (the points and their sampling keep `seed`).
 
     Raises:
         CheckpointError: `base` cannot be loaded.
@@ -351,7 +368,7 @@ def adapt(
     data = dataset if dataset is not None else sample_points(hole, points, seed, cfg, progress)
     sample_s = time.monotonic() - t0
     data.goal_state()  # a dataset without the inserted centre point is refused here
-    tcfg = replace(cfg.train, seed=seed)
+    tcfg = replace(cfg.train, seed=seed + MEMBER_SEED_STRIDE * member)
     t1 = time.monotonic()
     share = cfg.share_for(len(data))
     replay = replay_grids(cfg.replay_dir) if share > 0 else []
@@ -366,8 +383,9 @@ def adapt(
         "hole": hole.to_dict(),
         "points": int(len(data)),
         "grid_indices": [int(i) for i in np.ravel_multi_index(tuple(data.grid_index.T), (cfg.grid,) * 2)],
-        "placement": cfg.placement if dataset is None else "given",
+        "placement": cfg.placement if dataset is None or member > 0 else "given",
         "seed": seed,
+        "member": member,
         "base_model": str(base),
         "base_sha256": file_sha256(base),
         "train_config": tcfg.as_dict(),
@@ -426,3 +444,28 @@ def adapted_model_path(
     adapt(hole, points, base_path, path, seed=seed, config=cfg, progress=progress)
     return path
 
+
+def adapted_member_paths(
+    hole: HoleSpec, points: int = 16, base: Path | None = None, seed: int = 0, progress: bool = False,
+    placement: str | None = None, members: int = 1,
+) -> list[Path]:
+    """`members` checkpoints adapted to `hole` on the same K points (cached).
+
+    The first is `adapted_model_path`'s; member j > 0 is fine-tuned from the same base on
+    the first's sampled points with the training seed `seed + MEMBER_SEED_STRIDE * j`
+    (no new probes), cached beside it as `<first>.m<j>.pt` with its own `.npz`.
+    """
+    if members < 1:
+        raise ValueError(f"members must be >= 1, got {members}")
+    first = adapted_model_path(hole, points, base=base, seed=seed, progress=progress, placement=placement)
+    paths = [first]
+    cfg = DEFAULT_ADAPT if placement is None else ADAPT_RECIPES[placement]
+    base_path = Path(base) if base is not None else SHIPPED_MODEL
+    for j in range(1, members):
+        path = first.with_name(f"{first.stem}.m{j}.pt")
+        if not (path.exists() and path.with_suffix(".npz").exists()):
+            data = GridDataset.load(first.with_suffix(".npz"))
+            adapt(hole, len(data), base_path, path, seed=seed, config=cfg, progress=progress,
+                  dataset=data, member=j)
+        paths.append(path)
+    return paths

@@ -50,6 +50,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="pretrained checkpoint (default: the shipped one)")
     p.add_argument("--out", type=Path, required=True, metavar="MODEL2", help="fine-tuned checkpoint to write")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--members", type=int, default=1, metavar="M",
+                   help="also fine-tune M-1 more models on the same points with other training seeds, "
+                        "written as MODEL2 stem + .m1.pt ... (the RL policy's ensemble: "
+                        "`pegskill train-rl --model MODEL2 MODEL2.m1.pt ...`; default 1)")
     p.add_argument("--steps", type=int, default=None,
                    help="fine-tuning steps (default: the placement's recipe, "
                         + ", ".join(f"{k} {v.train.steps}" for k, v in ADAPT_RECIPES.items()) + ")")
@@ -84,9 +88,20 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--replay-share: {args.replay_share} is outside [0, 1)")
     config = replace(recipe, train=train, workers=args.workers, replay_share=args.replay_share,
                      replay_dir=str(args.replay_dir) if args.replay_dir else None)
+    if args.members < 1:
+        raise ConfigError(f"--members: {args.members} must be >= 1")
     res = adapt(hole, args.points, args.model, args.out, seed=args.seed, config=config,
                 progress=not args.no_progress)
     print(f"adapted to {hole.name} on {args.points} points ({args.placement}): "
           f"sampling {res.sample_s:.1f} s, fine-tuning {res.train_s:.1f} s -> {res.model_path} "
           f"(+ {res.dataset_path.name}, {res.log_path.name})")
+    if args.members > 1:
+        from policies.data import GridDataset
+
+        points = GridDataset.load(res.dataset_path)
+        for j in range(1, args.members):
+            out = args.out.with_name(f"{args.out.stem}.m{j}.pt")
+            member = adapt(hole, args.points, args.model, out, seed=args.seed, config=config,
+                           progress=not args.no_progress, dataset=points, member=j)
+            print(f"member {j}: fine-tuning {member.train_s:.1f} s -> {member.model_path}")
     return 0

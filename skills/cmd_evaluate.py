@@ -46,6 +46,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--mpc-option", action="append", default=[], metavar="KEY=VALUE",
                    help="MPC planner setting, repeatable (e.g. horizon=6 rollout=recurrent num_iterations=4)")
     p.add_argument("--rl-updates", type=int, default=None, help="A2C updates when RL policies are trained")
+    p.add_argument("--rl-members", type=int, default=None, metavar="M",
+                   help="models (fine-tuned on the same points, other training seeds) the RL policy "
+                   "is trained in, one actor each (default 3; 1: a single policy; with --model, "
+                   "the one model given)")
     p.add_argument("--workers", type=int, default=2, help="trial processes")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -98,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
     bad = [n for n in policies if n not in POLICY_NAMES]
     if bad or not policies:
         raise ConfigError(f"--policy: {args.policy!r}; choose from {', '.join(POLICY_NAMES)}")
+    if args.rl_members is not None and args.rl_members < 1:
+        raise ConfigError(f"--rl-members: {args.rl_members} must be >= 1")
     if args.trials < 1 or args.max_steps < 1 or args.workers < 1:
         raise ConfigError(f"--trials {args.trials}, --max-steps {args.max_steps} and --workers "
                           f"{args.workers} must be >= 1")
@@ -112,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
     config = EvalConfig(
         policies=policies, trials=args.trials, seed=args.seed, points=_ints(args.points, "--points"),
         episode=replace(base.episode, max_steps=args.max_steps), spiral_max_steps=args.spiral_max_steps,
-        workers=args.workers, rl_updates=args.rl_updates, mpc_options=_mpc_options(args.mpc_option),
+        workers=args.workers, rl_updates=args.rl_updates, rl_members=args.rl_members,
+        mpc_options=_mpc_options(args.mpc_option),
     )
     report = evaluate(holes, config, model=args.model, rl_policy=args.rl_policy,
                       progress=not args.no_progress, base=args.base)

@@ -24,7 +24,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import py_trees
@@ -41,6 +41,9 @@ from devices.interfaces import Cell, Pose
 from devices.probing import UPRIGHT, ProbeConfig
 from policies.state import FORCE, N_POSES
 from skills.summary import RunSummary, episode_summary, plot_paths
+
+if TYPE_CHECKING:
+    from devices.sim.holes import HoleSpec
 
 log = logging.getLogger(__name__)
 
@@ -253,6 +256,8 @@ def attach_models(prep: Prepared, args: argparse.Namespace) -> None:
                                       placement=placement)
             data = path.with_suffix(".npz")
             dataset = GridDataset.load(data) if data.is_file() else None
+            if "rl" in prep.policies and placement_for("rl") == placement:
+                prep.runtime.policy_files[("rl", hole.name)] = _rl_policy_file(hole, args, placement)
             if placement == primary:
                 prep.runtime.model_paths[hole.name] = path
                 if dataset is not None:
@@ -263,6 +268,19 @@ def attach_models(prep: Prepared, args: argparse.Namespace) -> None:
                     prep.runtime.policy_model_paths[(name, hole.name)] = path
                     if dataset is not None:
                         prep.runtime.policy_datasets[(name, hole.name)] = dataset
+
+
+def _rl_policy_file(hole: HoleSpec, args: argparse.Namespace, placement: str) -> Path:
+    """The hole's RL policy as `pegskill evaluate` trains it: one actor per member model (cached)."""
+    from skills.adaptation import POLICY_MEMBERS, adapted_member_paths
+    from skills.evaluate import rl_policy_path
+
+    members = POLICY_MEMBERS["rl"]
+    if not args.quiet:
+        print(f"training the RL policy in {members} models of {hole.name} (cached)...", file=sys.stderr)
+    paths = adapted_member_paths(hole, points=args.points, seed=args.seed, progress=not args.quiet,
+                                 placement=placement, members=members)
+    return rl_policy_path(paths, paths[0].with_suffix(".npz"), args.seed, None)
 
 
 def open_run_cell(prep: Prepared, args: argparse.Namespace) -> Cell:

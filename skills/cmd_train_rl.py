@@ -12,7 +12,7 @@ import torch
 from devices.errors import ConfigError
 from policies.checkpoint import checkpoint_provenance, load_checkpoint
 from policies.data import GridDataset
-from policies.rl import SIGMA_RULES, RewardConfig, RLConfig, train_a2c
+from policies.rl import SIGMA_RULES, RewardConfig, RLConfig, train_ensemble
 
 DEFAULTS = RLConfig()
 
@@ -23,9 +23,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "train-rl", help="train the RL policy inside a learned dynamics model",
         description="Train the 8-move MLP policy by batched advantage actor-critic on imagined "
         "episodes: every transition comes from MODEL (never the sim physics), starting from the "
-        "states of the sampled points (MODEL with .npz unless --dataset).",
+        "states of the sampled points (the first MODEL with .npz unless --dataset). Several "
+        "MODELs (fine-tuned on the same points, e.g. `pegskill adapt --members 3`) train one "
+        "actor each, and the policy averages their action probabilities.",
     )
-    p.add_argument("--model", type=Path, required=True, metavar="MODEL", help="dynamics checkpoint")
+    p.add_argument("--model", type=Path, required=True, nargs="+", metavar="MODEL",
+                   help="dynamics checkpoint(s)")
     p.add_argument("--out", type=Path, required=True, metavar="POLICY", help="policy file to write (.pt)")
     p.add_argument("--dataset", type=Path, metavar="NPZ",
                    help="sampled points of the hole (default: MODEL with .npz)")
@@ -52,19 +55,19 @@ def run(args: argparse.Namespace) -> int:
     if not args.obs_noise >= 0:
         raise ConfigError(f"--obs-noise: {args.obs_noise} must be >= 0")
     torch.set_num_threads(max(1, args.threads))
-    model = load_checkpoint(args.model)
-    if checkpoint_provenance(args.model).get("placement") == "disc":
-        print(f"warning: {args.model}: adapted on points within the start disc; the RL policy "
-              "learns better inside a model adapted with `pegskill adapt --placement grid` "
-              "(docs/results/control/README.md)", file=sys.stderr)
-    dataset = GridDataset.load(args.dataset or args.model.with_suffix(".npz"))
+    models = [load_checkpoint(m) for m in args.model]
+    for m in args.model:
+        if checkpoint_provenance(m).get("placement") == "disc":
+            print(f"warning: {m}: adapted on points within the start disc; the RL policy "
+                  "learns better inside a model adapted with `pegskill adapt --placement grid` "
+                  "(docs/results/control/README.md)", file=sys.stderr)
+    dataset = GridDataset.load(args.dataset or args.model[0].with_suffix(".npz"))
     cfg = RLConfig(updates=args.updates, batch=args.batch, unit_m=args.unit_mm * 1e-3,
                    obs_noise=args.obs_noise, reward=RewardConfig(sigma_rule=args.sigma_rule))
-    res = train_a2c(model, dataset, cfg, seed=args.seed, progress=not args.no_progress)
-    res.policy.meta["model"] = str(args.model)
+    res = train_ensemble(models, dataset, cfg, seed=args.seed, progress=not args.no_progress)
+    res.policy.meta["models"] = [str(m) for m in args.model]
     res.policy.save(args.out)
-    last = res.history[-1]
-    print(json.dumps({"out": str(args.out), "train_wall_s": round(res.wall_s, 2),
-                      "imagined_success": last["success"], "return": last["return"],
+    print(json.dumps({"out": str(args.out), "train_wall_s": round(res.wall_s, 2), "members": len(models),
+                      "imagined_success": res.policy.meta["final_imagined_success"],
                       "sigma": res.policy.meta["sigma"]}))
     return 0

@@ -201,6 +201,8 @@ class EvalConfig:
         limits: move limits of every policy.
         workers: executor processes.
         rl_updates: A2C updates when an RL policy must be trained.
+        rl_members: models the RL policy is trained in, one actor each, when the evaluation
+            adapts them; None: `skills.adaptation.POLICY_MEMBERS` (a given `model` is one).
         mpc_options: `MPCConfig`/`CEMConfig` overrides for the mpc policy, as (key, value)
             pairs (e.g. (("horizon", 6), ("rollout", "recurrent")) for the paper's planner).
     """
@@ -214,7 +216,12 @@ class EvalConfig:
     limits: MoveLimits = field(default_factory=MoveLimits)
     workers: int = 2
     rl_updates: int | None = None
+    rl_members: int | None = None
     mpc_options: tuple[tuple[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.rl_members is not None and self.rl_members < 1:
+            raise ValueError(f"rl_members must be >= 1, got {self.rl_members}")
 
 
 def _episode_for(policy: str, cfg: EvalConfig) -> EpisodeConfig:
@@ -228,19 +235,22 @@ def _episode_for(policy: str, cfg: EvalConfig) -> EpisodeConfig:
     return replace(cfg.episode, max_steps=SpiralPolicy().steps_to_cover(reach))
 
 
-def rl_policy_path(model_path: Path, dataset_path: Path, seed: int, updates: int | None) -> Path:
-    """Train (once; cached next to the model) the RL policy inside `model_path`'s dynamics."""
+def rl_policy_path(model_paths: Sequence[Path], dataset_path: Path, seed: int, updates: int | None) -> Path:
+    """Train (once; cached next to the first model) the RL policy: one actor per model."""
     from policies.checkpoint import load_checkpoint
-    from policies.rl import RLConfig, train_a2c
+    from policies.rl import RLConfig, train_ensemble
 
     cfg = RLConfig() if updates is None else RLConfig(updates=updates)
-    key = hashlib.sha256(json.dumps(asdict(cfg), sort_keys=True).encode()).hexdigest()[:10]
-    path = model_path.with_name(f"{model_path.stem}.rl-s{seed}-{key}.pt")
+    first = Path(model_paths[0])
+    names = [Path(m).name for m in model_paths]
+    key = hashlib.sha256(json.dumps([asdict(cfg), names], sort_keys=True).encode()).hexdigest()[:10]
+    path = first.with_name(f"{first.stem}.rl-s{seed}-x{len(names)}-{key}.pt")
     if path.exists():
         return path
-    log.info("training the RL policy inside %s", model_path)
-    result = train_a2c(load_checkpoint(model_path), GridDataset.load(dataset_path), cfg, seed=seed)
-    result.policy.meta["model"] = str(model_path)
+    log.info("training the RL policy inside %s (%d members)", first, len(names))
+    models = [load_checkpoint(m) for m in model_paths]
+    result = train_ensemble(models, GridDataset.load(dataset_path), cfg, seed=seed)
+    result.policy.meta["models"] = [str(m) for m in model_paths]
     result.policy.save(path)
     return path
 
@@ -270,15 +280,22 @@ def evaluate(
                 model_path: Path | None = None
                 dataset_path: Path | None = None
                 placement: str | None = None
+                members: list[Path] = []
                 if model is not None:
                     model_path = Path(model)
+                    members = [model_path]
                 elif name in MODEL_POLICIES:
-                    from skills.adaptation import adapted_model_path, placement_for
+                    from skills.adaptation import POLICY_MEMBERS, adapted_member_paths, placement_for
 
                     # Each controller gets the adaptation it is validated with (cached).
                     placement = placement_for(name)
-                    model_path = adapted_model_path(hole, points=k, base=base, seed=config.seed,
-                                                    progress=progress, placement=placement)
+                    n_members = POLICY_MEMBERS.get(name, 1)
+                    if name == "rl" and config.rl_members is not None:
+                        n_members = config.rl_members
+                    members = adapted_member_paths(hole, points=k, base=base, seed=config.seed,
+                                                   progress=progress, placement=placement,
+                                                   members=n_members)
+                    model_path = members[0]
                 if model_path is not None:
                     dataset_path = model_path.with_suffix(".npz")
                 if name in MODEL_POLICIES and (model_path is None or dataset_path is None):
@@ -286,7 +303,7 @@ def evaluate(
                 rl_path = None
                 if name == "rl":
                     assert model_path is not None and dataset_path is not None
-                    rl_path = rl_policy or rl_policy_path(model_path, dataset_path, config.seed,
+                    rl_path = rl_policy or rl_policy_path(members, dataset_path, config.seed,
                                                           config.rl_updates)
                 episode = _episode_for(name, config)
                 trials = [

@@ -89,6 +89,33 @@ def test_adapted_model_path_caches_per_hole_points_seed_and_base(
     assert adaptation.hole_key(wider) != adaptation.hole_key(hole)
 
 
+def test_member_models_share_the_points_and_differ_in_training_seed(
+    base: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("PEGSKILL_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(adaptation, "ADAPT_RECIPES", {"disc": FAST, "grid": replace(FAST, placement="grid")})
+    hole = get_hole("x-15")
+    paths = adaptation.adapted_member_paths(hole, points=2, base=base, seed=3, placement="grid", members=3)
+    first = adaptation.adapted_model_path(hole, points=2, base=base, seed=3, placement="grid")
+    assert paths[0] == first and [p.name for p in paths[1:]] == [f"{first.stem}.m1.pt", f"{first.stem}.m2.pt"]
+    points = [GridDataset.load(p.with_suffix(".npz")) for p in paths]
+    for d in points[1:]:  # no new probes: the same points and states
+        np.testing.assert_array_equal(d.offsets_m, points[0].offsets_m)
+        np.testing.assert_array_equal(d.states, points[0].states)
+    prov = [checkpoint_provenance(p) for p in paths]
+    assert [q["train_config"]["seed"] for q in prov] == [3, 3 + adaptation.MEMBER_SEED_STRIDE,
+                                                         3 + 2 * adaptation.MEMBER_SEED_STRIDE]
+    assert [q["member"] for q in prov] == [0, 1, 2] and {q["placement"] for q in prov} == {"grid"}
+    weights = [next(iter(load_checkpoint(p).lstm.parameters())) for p in paths]
+    assert not torch.equal(weights[0], weights[1]) and not torch.equal(weights[1], weights[2])
+    # cached: asking again (or for fewer) fine-tunes nothing
+    monkeypatch.setattr(adaptation, "adapt", lambda *a, **k: pytest.fail("re-adapted a cached member"))
+    assert adaptation.adapted_member_paths(hole, points=2, base=base, seed=3, placement="grid",
+                                           members=2) == paths[:2]
+    with pytest.raises(ValueError, match="members"):
+        adaptation.adapted_member_paths(hole, points=2, base=base, seed=3, members=0)
+
+
 def test_cli_adapt_refuses_a_corrupt_model_with_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -125,4 +152,13 @@ def test_cli_adapt_places_the_points_as_asked(base: Path, tmp_path: Path) -> Non
     assert np.abs(spread.offsets_m).max() == pytest.approx(0.004)  # out to the grid's corners
     assert checkpoint_provenance(grid)["train_config"]["steps"] == 5
     assert main([*argv, "--disc-radius-mm", "0", "--out", str(tmp_path / "bad.pt")]) == 2
+    assert not (tmp_path / "bad.pt").exists()
+    # --members: more models on the same points, other training seeds
+    ens = tmp_path / "ens.pt"
+    assert main([*argv, "--placement", "grid", "--members", "2", "--out", str(ens)]) == 0
+    member = tmp_path / "ens.m1.pt"
+    np.testing.assert_array_equal(GridDataset.load(member.with_suffix(".npz")).offsets_m,
+                                  GridDataset.load(ens.with_suffix(".npz")).offsets_m)
+    assert checkpoint_provenance(member)["member"] == 1
+    assert main([*argv, "--members", "0", "--out", str(tmp_path / "bad.pt")]) == 2
     assert not (tmp_path / "bad.pt").exists()

@@ -148,3 +148,55 @@ def test_cli_bad_input_exits_2_without_output(tmp_path: Path, capsys, argv: list
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
     assert not out.exists()
+
+
+def test_the_rl_policy_is_trained_once_per_set_of_member_models(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import torch
+
+    import skills.adaptation
+    from policies.checkpoint import save_checkpoint
+    from policies.data import analytic_grid_dataset
+    from policies.dynamics import LSTMDynamics
+    from policies.rl import RLPolicy
+    from skills.evaluate import rl_policy_path
+
+    torch.set_num_threads(1)
+    data = analytic_grid_dataset()
+    s = torch.as_tensor(data.states, dtype=torch.float32)
+    models = []
+    for j in range(2):
+        torch.manual_seed(j)
+        path = tmp_path / ("m.pt" if j == 0 else "m.m1.pt")
+        save_checkpoint(LSTMDynamics(state_mean=s.mean(0), state_std=s.std(0)), path)
+        models.append(path)
+    data.save(models[0].with_suffix(".npz"))
+    pair = rl_policy_path(models, models[0].with_suffix(".npz"), seed=0, updates=2)
+    assert pair.parent == tmp_path and "-x2-" in pair.name
+    policy = RLPolicy.load(pair)
+    assert len(policy.actors) == 2 and policy.meta["models"] == [str(m) for m in models]
+    mtime = pair.stat().st_mtime_ns
+    assert rl_policy_path(models, models[0].with_suffix(".npz"), seed=0, updates=2) == pair
+    assert pair.stat().st_mtime_ns == mtime  # cached, not retrained
+    single = rl_policy_path(models[:1], models[0].with_suffix(".npz"), seed=0, updates=2)
+    assert single != pair and len(RLPolicy.load(single).actors) == 1
+    # evaluate asks for POLICY_MEMBERS["rl"] models unless told otherwise
+    asked = []
+
+    def fake_members(hole, points=16, base=None, seed=0, progress=False, placement=None, members=1):  # type: ignore[no-untyped-def]
+        asked.append((placement, members))
+        return models[:members]
+
+    monkeypatch.setattr(skills.adaptation, "adapted_member_paths", fake_members)
+    monkeypatch.setattr("skills.evaluate.rl_policy_path",
+                        lambda paths, *a: pair if len(paths) == 2 else single)
+    monkeypatch.setitem(skills.adaptation.POLICY_MEMBERS, "rl", 2)
+    ep = EpisodeConfig(max_steps=1)
+    rep = evaluate([get_hole("round-15")], EvalConfig(policies=("rl",), trials=1, workers=1, episode=ep))
+    assert asked == [("grid", 2)] and rep["results"][0]["summary"]["rl_policy"] == str(pair)
+    rep = evaluate([get_hole("round-15")], EvalConfig(policies=("rl",), trials=1, workers=1, episode=ep,
+                                                      rl_members=1))
+    assert asked[-1] == ("grid", 1) and rep["results"][0]["summary"]["rl_policy"] == str(single)
+    with pytest.raises(ValueError, match="rl_members"):
+        EvalConfig(policies=("rl",), rl_members=0)

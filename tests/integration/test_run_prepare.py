@@ -85,11 +85,21 @@ def test_each_controller_gets_the_adaptation_it_is_validated_with(
         _dataset(out.with_suffix(".npz"))
         return out
 
+    trained = []
+
+    def fake_rl_file(hole, args, placement):  # type: ignore[no-untyped-def]
+        trained.append((hole.name, placement))
+        return tmp_path / f"{hole.name}-rl.pt"
+
     monkeypatch.setattr(skills.adaptation, "adapted_model_path", fake_adapt)
+    monkeypatch.setattr(cmd_run, "_rl_policy_file", fake_rl_file)
     rl = cmd_run.load_tree(_args(tree=TREES / "insertion.yaml", hole="x-15", policy="rl"))
     cmd_run.attach_models(rl, _args())
     assert calls == [("x-15", "grid")]
     assert rl.runtime.model_paths == {"x-15": tmp_path / "x-15-grid.pt"}
+    # RL loads the policy trained as `pegskill evaluate` trains it (its ensemble, cached)
+    assert trained == [("x-15", "grid")]
+    assert rl.runtime.policy_files == {("rl", "x-15"): tmp_path / "x-15-rl.pt"}
     # A tree with both: the hole's model is the disc one, RL's its own grid one.
     both = cmd_run.load_tree(_args(tree=TREES / "insertion.yaml", hole="x-15", policy="mpc"))
     both.policies.add("rl")
@@ -99,6 +109,7 @@ def test_each_controller_gets_the_adaptation_it_is_validated_with(
     assert both.runtime.model_paths == {"x-15": tmp_path / "x-15-disc.pt"}
     assert both.runtime.policy_model_paths == {("rl", "x-15"): tmp_path / "x-15-grid.pt"}
     assert set(both.runtime.policy_datasets) == {("rl", "x-15")}
+    assert both.runtime.policy_files == {("rl", "x-15"): tmp_path / "x-15-rl.pt"}
 
 
 def test_model_policies_without_a_shipped_model_are_bad_input(

@@ -108,6 +108,19 @@ def test_runtime_builds_a_policy_on_its_own_checkpoint_where_it_has_one() -> Non
     assert set(rt._models) == {Path("rl.pt"), Path("hole.pt")}
 
 
+def test_runtime_loads_a_trained_policy_file_where_it_has_one() -> None:
+    options = []
+    rt = Runtime(
+        model_loader=lambda p: FakeModel(bias=0.5),
+        default_model_path=Path("hole.pt"),
+        policy_files={("rl", "h"): Path("rl-policy.pt")},
+        policy_factory=lambda name, *a, **k: options.append((name, k)) or FakePolicy(),
+    )
+    rt.policy("rl", "h")
+    rt.policy("rl", "other")
+    assert options == [("rl", {"policy_path": "rl-policy.pt"}), ("rl", {})]
+
+
 def test_start_episode_writes_the_episode_and_fails_without_inputs() -> None:
     node = StartEpisode("start").wire(
         "/ins", literals={"hole": "h"}, xy_m="xy", surface_z_m="z", episode="ep"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import gymnasium
@@ -25,6 +26,7 @@ from policies.rl import (
     reward_sigma,
     sigma_from_dataset,
     train_a2c,
+    train_ensemble,
 )
 
 
@@ -152,6 +154,79 @@ def test_rl_policy_respects_limits() -> None:
         states.append(model.state_at(pos + [0.003, 0.0]))
 
 
+class _FixedProbabilities(torch.nn.Module):
+    """An actor whose logits are log(probs) whatever the state."""
+
+    def __init__(self, probs: list[float]) -> None:
+        super().__init__()
+        self.register_buffer("logits", torch.log(torch.as_tensor(probs, dtype=torch.float32)))
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.logits.expand(z.shape[0], -1)
+
+
+def test_an_ensemble_acts_on_its_members_mean_probability() -> None:
+    mild = [0.30, 0.40, 0.05, 0.05, 0.05, 0.05, 0.05, 0.05]  # prefers S, barely
+    sure = [0.93, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01]  # E, strongly
+    norm = Normaliser(np.zeros(30), np.ones(30))
+    policy = RLPolicy([_FixedProbabilities(mild), _FixedProbabilities(mild), _FixedProbabilities(sure)],
+                      norm, 0.001, avoid_revisits=False)
+    probs = policy.probabilities(torch.zeros(1, 30))[0].numpy()
+    np.testing.assert_allclose(probs, (2 * np.array(mild) + np.array(sure)) / 3, rtol=1e-6)
+    # two of three members' greedy move is S, but the mean probability is E's (0.51 vs 0.27)
+    assert DIRECTION_NAMES[policy.action_index(np.zeros(30))] == "E"
+    np.testing.assert_allclose(policy.act(np.zeros((1, 30)), np.zeros((0, 2))), [0.001, 0.0])
+    with pytest.raises(ValueError, match="at least one actor"):
+        RLPolicy([], norm, 0.001)
+
+
+def test_train_ensemble_trains_one_actor_per_model_as_train_a2c_would(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    torch.set_num_threads(1)
+    models = [LinearFieldDynamics(0), LinearFieldDynamics(1)]
+    data = grid_dataset(models[0])
+    cfg = RLConfig(updates=3, batch=8)
+    res = train_ensemble(models, data, cfg, seed=5)
+    policy = res.policy
+    assert len(policy.actors) == 2 and policy.meta["members"] == 2
+    assert {row["member"] for row in res.history} == {0.0, 1.0}
+    assert len(policy.meta["final_imagined_success"]) == 2
+    for actor, model in zip(policy.actors, models, strict=True):
+        alone = train_a2c(model, data, cfg, seed=5).policy.actors[0]
+        for a, b in zip(actor.state_dict().values(), alone.state_dict().values(), strict=True):
+            torch.testing.assert_close(a, b)
+    # the two fields differ, so the members do too
+    w0, w1 = (next(iter(a.parameters())) for a in policy.actors)
+    assert not torch.equal(w0, w1)
+    path = tmp_path / "ens.pt"
+    policy.save(path)
+    loaded = RLPolicy.load(path)
+    assert len(loaded.actors) == 2
+    z = torch.as_tensor(np.random.default_rng(0).normal(size=(16, 30)), dtype=torch.float32)
+    torch.testing.assert_close(loaded.probabilities(z), policy.probabilities(z))
+    with pytest.raises(ValueError, match="at least one"):
+        train_ensemble([], data, cfg)
+
+
+def test_single_actor_files_of_the_first_format_still_load(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from policies.rl import FORMAT_V1, LAYOUT_NAME, mlp
+
+    actor = mlp(30, 16, 8)
+    blob = {"format": FORMAT_V1, "layout": LAYOUT_NAME, "unit_m": 0.0007, "hidden": 16,
+            "mean": torch.zeros(30, dtype=torch.float64), "std": torch.ones(30, dtype=torch.float64),
+            "actor": actor.state_dict(), "meta_json": "{}"}
+    old = tmp_path / "v1.pt"
+    torch.save(blob, old)
+    loaded = RLPolicy.load(old)
+    z = torch.randn(4, 30)
+    assert len(loaded.actors) == 1
+    torch.testing.assert_close(loaded.probabilities(z), torch.softmax(actor(z), -1))
+    empty = tmp_path / "empty.pt"
+    torch.save({**{k: v for k, v in blob.items() if k != "actor"}, "format": "pegskill-rl-policy-v2",
+                "actors": []}, empty)
+    with pytest.raises(RLPolicyError, match="'actors'"):
+        RLPolicy.load(empty)
+
+
 def test_bad_policy_files_are_refused(tmp_path) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(RLPolicyError, match="no such"):
         RLPolicy.load(tmp_path / "missing.pt")
@@ -186,8 +261,17 @@ def test_train_rl_cli_writes_a_loadable_policy(tmp_path, capsys) -> None:  # typ
             "--threads", "1", "--no-progress"]
     assert main(argv) == 0
     policy = RLPolicy.load(out)
-    assert policy.meta["model"] == str(model_path)
+    assert policy.meta["models"] == [str(model_path)] and len(policy.actors) == 1
     assert 0 <= policy.action_index(data.states[0]) < 8
+    # several models: one actor each
+    second = tmp_path / "m2.pt"
+    save_checkpoint(LSTMDynamics(state_mean=s.mean(0), state_std=s.std(0)), second)
+    pair = tmp_path / "rl-pair.pt"
+    assert "warning" not in capsys.readouterr().err
+    assert main([*argv[:2], str(model_path), str(second), "--out", str(pair), *argv[5:]]) == 0
+    assert json.loads(capsys.readouterr().out)["members"] == 2
+    both = RLPolicy.load(pair)
+    assert len(both.actors) == 2 and both.meta["models"] == [str(model_path), str(second)]
     assert policy.meta["config"]["reward"]["sigma_rule"] == "dataset"
     model_rule = tmp_path / "rl-model.pt"
     assert main([*argv[:4], str(model_rule), *argv[5:], "--sigma-rule", "model"]) == 0
