@@ -131,7 +131,8 @@ POLICY_PLACEMENT: dict[str, str] = {"mpc": "disc", "nn": "disc", "rl": "grid"}
 #: (RL seeds 0 / 1 = the points' seed; round, square, triangle, ellipse, hexagon, x-15):
 #: seed 0 0.99 / 0.99 / 0.98 / 0.99 / 0.98 / 1.00 against 1.00 / 1.00 / 0.98 / 0.98 / 0.83 /
 #: 1.00, seed 1 1.00 / 1.00 / 0.98 / 0.93 / 0.99 / 0.97 against 1.00 / 1.00 / 0.96 / 0.84 /
-#: 0.93 / 0.99. Three RL seeds in one model instead gave ellipse-15 0.77 at seed 1.
+#: 0.93 / 0.99; seed 2 1.00 / 1.00 / 1.00 / 0.97 / 1.00 / 0.93. Three RL seeds in one model
+#: instead gave ellipse-15 0.77 at seed 1.
 POLICY_MEMBERS: dict[str, int] = {"rl": 3}
 #: Member j > 0 is fine-tuned with training seed `seed + MEMBER_SEED_STRIDE * j`.
 MEMBER_SEED_STRIDE = 1000

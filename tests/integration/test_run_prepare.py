@@ -122,3 +122,29 @@ def test_model_policies_without_a_shipped_model_are_bad_input(
     spiral = cmd_run.load_tree(_args(tree=TREES / "insertion.yaml", hole="x-15", policy="spiral"))
     cmd_run.attach_models(spiral, _args())
     assert spiral.runtime.model_paths == {}
+
+
+def test_the_rl_policy_file_is_the_one_evaluate_trains(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import skills.evaluate
+    from devices.sim.holes import get_hole
+
+    asked = {}
+    members = [tmp_path / "a.pt", tmp_path / "a.m1.pt", tmp_path / "a.m2.pt"]
+
+    def fake_members(hole, points=16, base=None, seed=0, progress=False, placement=None, members=1):  # type: ignore[no-untyped-def]
+        asked["members"] = (hole.name, points, seed, placement, members)
+        return paths[:members]
+
+    def fake_train(model_paths, dataset_path, seed, updates):  # type: ignore[no-untyped-def]
+        asked["rl"] = (model_paths, dataset_path, seed, updates)
+        return tmp_path / "policy.pt"
+
+    paths = members
+    monkeypatch.setattr(skills.adaptation, "adapted_member_paths", fake_members)
+    monkeypatch.setattr(skills.evaluate, "rl_policy_path", fake_train)
+    out = cmd_run._rl_policy_file(get_hole("x-15"), _args(points=12, seed=7), "grid")
+    assert out == tmp_path / "policy.pt"
+    assert asked["members"] == ("x-15", 12, 7, "grid", skills.adaptation.POLICY_MEMBERS["rl"])
+    assert asked["rl"] == (members, tmp_path / "a.npz", 7, None)
