@@ -280,7 +280,7 @@ def _rl_policy_file(hole: HoleSpec, args: argparse.Namespace, placement: str) ->
         print(f"training the RL policy in {members} models of {hole.name} (cached)...", file=sys.stderr)
     paths = adapted_member_paths(hole, points=args.points, seed=args.seed, progress=not args.quiet,
                                  placement=placement, members=members)
-    return rl_policy_path(paths, paths[0].with_suffix(".npz"), args.seed, None)
+    return rl_policy_path(paths, paths[0].with_suffix(".npz"), args.seed, None, progress=not args.quiet)
 
 
 def open_run_cell(prep: Prepared, args: argparse.Namespace) -> Cell:

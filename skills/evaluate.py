@@ -235,7 +235,8 @@ def _episode_for(policy: str, cfg: EvalConfig) -> EpisodeConfig:
     return replace(cfg.episode, max_steps=SpiralPolicy().steps_to_cover(reach))
 
 
-def rl_policy_path(model_paths: Sequence[Path], dataset_path: Path, seed: int, updates: int | None) -> Path:
+def rl_policy_path(model_paths: Sequence[Path], dataset_path: Path, seed: int, updates: int | None,
+                   progress: bool = False) -> Path:
     """Train (once; cached next to the first model) the RL policy: one actor per model."""
     from policies.checkpoint import load_checkpoint
     from policies.rl import RLConfig, train_ensemble
@@ -249,7 +250,7 @@ def rl_policy_path(model_paths: Sequence[Path], dataset_path: Path, seed: int, u
         return path
     log.info("training the RL policy inside %s (%d members)", first, len(names))
     models = [load_checkpoint(m) for m in model_paths]
-    result = train_ensemble(models, GridDataset.load(dataset_path), cfg, seed=seed)
+    result = train_ensemble(models, GridDataset.load(dataset_path), cfg, seed=seed, progress=progress)
     result.policy.meta["models"] = [str(m) for m in model_paths]
     result.policy.save(path)
     return path
@@ -304,7 +305,7 @@ def evaluate(
                 if name == "rl":
                     assert model_path is not None and dataset_path is not None
                     rl_path = rl_policy or rl_policy_path(members, dataset_path, config.seed,
-                                                          config.rl_updates)
+                                                          config.rl_updates, progress=progress)
                 episode = _episode_for(name, config)
                 trials = [
                     TrialConfig(hole=hole, policy=name, seed=config.seed, trial=i, episode=episode,

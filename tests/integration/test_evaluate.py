@@ -190,7 +190,7 @@ def test_the_rl_policy_is_trained_once_per_set_of_member_models(
 
     monkeypatch.setattr(skills.adaptation, "adapted_member_paths", fake_members)
     monkeypatch.setattr("skills.evaluate.rl_policy_path",
-                        lambda paths, *a: pair if len(paths) == 2 else single)
+                        lambda paths, *a, **k: pair if len(paths) == 2 else single)
     monkeypatch.setitem(skills.adaptation.POLICY_MEMBERS, "rl", 2)
     ep = EpisodeConfig(max_steps=1)
     rep = evaluate([get_hole("round-15")], EvalConfig(policies=("rl",), trials=1, workers=1, episode=ep))

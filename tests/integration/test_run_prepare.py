@@ -137,8 +137,8 @@ def test_the_rl_policy_file_is_the_one_evaluate_trains(
         asked["members"] = (hole.name, points, seed, placement, members)
         return paths[:members]
 
-    def fake_train(model_paths, dataset_path, seed, updates):  # type: ignore[no-untyped-def]
-        asked["rl"] = (model_paths, dataset_path, seed, updates)
+    def fake_train(model_paths, dataset_path, seed, updates, progress=False):  # type: ignore[no-untyped-def]
+        asked["rl"] = (model_paths, dataset_path, seed, updates, progress)
         return tmp_path / "policy.pt"
 
     paths = members
@@ -147,4 +147,4 @@ def test_the_rl_policy_file_is_the_one_evaluate_trains(
     out = cmd_run._rl_policy_file(get_hole("x-15"), _args(points=12, seed=7), "grid")
     assert out == tmp_path / "policy.pt"
     assert asked["members"] == ("x-15", 12, 7, "grid", skills.adaptation.POLICY_MEMBERS["rl"])
-    assert asked["rl"] == (members, tmp_path / "a.npz", 7, None)
+    assert asked["rl"] == (members, tmp_path / "a.npz", 7, None, False)  # _args() is quiet
