@@ -1,4 +1,4 @@
-"""Control benchmarks: MPC planning time per step, RL training time, RL action time.
+"""Control benchmarks: MPC planning (and press ranking) time per step, RL training and action time.
 
 Prints a table and writes JSON (`--json OUT`). Timings on the shared 2-core machine are
 pessimistic; the targets are MPC <= 10 ms median and <= 20 ms p99 per step, RL training
@@ -46,11 +46,13 @@ def percentiles(samples_s: list[float]) -> dict[str, float]:
 
 def bench_mpc(model: LSTMDynamics, dataset: GridDataset, plans: int, seed: int,
               **overrides: Any) -> dict[str, Any]:
-    """Time `CEMPolicy.act` over episodes of 6 steps (history 1..6) from dataset states."""
+    """Time `CEMPolicy.act` over episodes of 6 steps (history 1..6) from dataset states, and
+    apart from it `CEMPolicy.alternatives` (the ranked presses after each move)."""
     policy = make_cem_policy(model, **overrides)
     rng = np.random.default_rng(seed)
     goal = dataset.goal_state()
     times: list[float] = []
+    ranking: list[float] = []
     nan = 0
     for _ in range(3):  # warm-up
         policy.reset(goal, 0)
@@ -65,10 +67,16 @@ def bench_mpc(model: LSTMDynamics, dataset: GridDataset, plans: int, seed: int,
             t0 = time.perf_counter()
             a = policy.act(np.array(states), np.array(actions).reshape(-1, 2))
             times.append(time.perf_counter() - t0)
+            if policy.config.presses:
+                t0 = time.perf_counter()
+                policy.alternatives(np.array(states), np.array(actions).reshape(-1, 2), a)
+                ranking.append(time.perf_counter() - t0)
             actions.append(a)
         nan += policy.nan_costs
     out: dict[str, Any] = dict(percentiles(times))
     out["nan_costs"] = nan
+    if ranking:
+        out["alternatives"] = percentiles(ranking)
     c = policy.config
     out["config"] = f"{c.cem.num_samples} x H{c.horizon}, {c.cem.num_iterations} it"
     return out
@@ -131,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         "torch": torch.__version__,
     }
     m, r, m6 = results["mpc_plan"], results["rl"], results["mpc_plan_paper_h6"]
+    alt = m.get("alternatives")
     rows = [
         (f"MPC plan / step ({m6['config']})", f"{m6['median_ms']:.2f} ms median",
          f"{m6['p99_ms']:.2f} ms p99", "(paper's planner)"),
@@ -140,6 +149,12 @@ def main(argv: list[str] | None = None) -> int:
             f"{m['p99_ms']:.2f} ms p99",
             "<= 10 / 20 ms",
         ),
+        *([(
+            "MPC press ranking / step (alternatives)",
+            f"{alt['median_ms']:.2f} ms median",
+            f"{alt['p99_ms']:.2f} ms p99",
+            "(after a missed press)",
+        )] if alt else []),
         (
             f"RL training (A2C in {r['members']} models)",
             f"{r['train_s']:.1f} s",

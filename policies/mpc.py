@@ -128,6 +128,26 @@ class MPCConfig:
         revisit_radius_m: a first move landing within this distance of a position already
             probed in the episode (which was not in) is penalised by `REVISIT_PENALTY`; 0
             turns it off.
+        presses: when the upright press after a move misses, how many more points to
+            press (upright, no state) before the next multi-pose probe: the next-cheapest
+            moves by the same cost (`CEMPolicy.alternatives`). A press costs about 0.4 s
+            of robot time, a probe about 6 s; the first move lands within 0.5-1.5 mm of the
+            hole when it misses, where the model's cost still ranks the points. 0: the
+            paper's planner, one move per probe. Table I, seed 0, 100 trials per hole
+            (round / square / triangle / ellipse / hexagon / x-15): robot time per success
+            6.9 / 7.0 / 8.1 / 7.6 / 7.8 / 7.2 s with 10 presses against 8.0 / 10.4 / 12.4 /
+            10.2 / 10.9 / 9.8 s with none (the spiral: 10.5 / 9.9 / 8.9 / 10.6 / 10.4 /
+            10.0 s); success 1.00 on all six either way but triangle-15 (0.99 without).
+            Ranked by the model, not by distance (the nearest points first): triangle-15
+            8.5 s against 9.2, square-15 7.1 against 7.6.
+        press_radius_m: the presses lie within this distance of the planned move.
+        press_spacing_m: no two presses (nor a press and a probed position) closer than
+            this: about the insertion tolerance's diameter, so each covers new ground (0.7
+            mm took 0.0-0.4 s less per success than 0.6 mm on five of the six holes at seeds
+            0 and 1, 0.04 s more on round-15).
+        press_grid_m: the lattice the presses' cost is scored on (0.2 mm: triangle-15 8.6 s
+            per success against 8.1, x-15 7.5 against 7.2; 0.1 mm scores about 1250 points
+            in about 5 ms, `benchmarks/control.py`).
         cem: the optimiser's settings.
     """
 
@@ -142,6 +162,10 @@ class MPCConfig:
     warm_start: bool = True
     include_zero: bool = True
     revisit_radius_m: float = 0.0
+    presses: int = 10
+    press_radius_m: float = 0.002
+    press_spacing_m: float = 0.0007
+    press_grid_m: float = 0.0001
     cem: CEMConfig = field(default_factory=CEMConfig)
 
     def __post_init__(self) -> None:
@@ -153,6 +177,11 @@ class MPCConfig:
             raise ValueError(f"rollout must be 'direct' or 'recurrent', got {self.rollout!r}")
         if self.anchors < 0:
             raise ValueError(f"anchors must be >= 0 (0: all), got {self.anchors}")
+        if self.presses < 0:
+            raise ValueError(f"presses must be >= 0, got {self.presses}")
+        for name in ("press_radius_m", "press_spacing_m", "press_grid_m"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 
 
 @dataclass
@@ -447,9 +476,14 @@ class CEMPolicy(Policy):
         c = goal_cost(pred, goal, cfg.alpha, cfg.beta, cfg.discount)
         return c.reshape(m, n).mean(0)
 
-    @torch.inference_mode()
-    def propose(self, states: NDArray[np.float64], actions: NDArray[np.float64]) -> NDArray[np.float64]:
-        """First move of the cheapest planned sequence (before `act`'s final clipping)."""
+    def _cost_fn(self, states: NDArray[np.float64], actions: NDArray[np.float64]
+                 ) -> tuple[CostFn, torch.Tensor, torch.Tensor | None]:
+        """The plan cost from here, the offset from the start, and the probed positions.
+
+        Returns:
+            (cost over (N, H, 2) candidate moves -> (N,), the (2,) displacement from the
+            episode's start, the (t, 2) probed positions relative to here or None at t = 1).
+        """
         if self._goal is None:
             raise RuntimeError("CEMPolicy.reset(goal_state, seed) must be called before act")
         s = torch.as_tensor(states, dtype=torch.float32, device=self.device)
@@ -480,10 +514,61 @@ class CEMPolicy(Policy):
             return c
 
         offset = a.sum(dim=0) if len(a) else torch.zeros(2, device=self.device)
+        return cost, offset, visited
+
+    @torch.inference_mode()
+    def propose(self, states: NDArray[np.float64], actions: NDArray[np.float64]) -> NDArray[np.float64]:
+        """First move of the cheapest planned sequence (before `act`'s final clipping)."""
+        cost, offset, _ = self._cost_fn(states, actions)
         plan = self.trajectory.plan(cost, offset, self._generator)
         if self.trajectory.last_result is not None:
             self.nan_costs += self.trajectory.last_result.nan_costs
         return plan[0].double().cpu().numpy()
+
+    @torch.inference_mode()
+    def alternatives(self, states: NDArray[np.float64], actions: NDArray[np.float64],
+                     action: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The next-cheapest moves by the model's one-step cost, for upright presses alone.
+
+        The cost is scored on a `press_grid_m` lattice of moves within `press_radius_m` of
+        `action` (inside the step limit and the workspace), and the cheapest are taken
+        greedily, each at least `press_spacing_m` from `action`, from every position
+        already probed and from each other: up to `presses` of them, best first.
+        """
+        cfg = self.config
+        if cfg.presses == 0:
+            return np.zeros((0, 2))
+        cost, offset, visited = self._cost_fn(states, actions)
+        centre = torch.as_tensor(np.asarray(action, dtype=np.float64).reshape(2), dtype=torch.float32,
+                                 device=self.device)
+        n = int(math.floor(cfg.press_radius_m / cfg.press_grid_m + 1e-9))
+        ticks = torch.arange(-n, n + 1, device=self.device, dtype=torch.float32) * cfg.press_grid_m
+        lattice = torch.cartesian_prod(ticks, ticks)
+        lattice = lattice[lattice.norm(dim=1) <= cfg.press_radius_m + 1e-9]
+        moves = centre + lattice
+        feasible = (moves.norm(dim=1) <= self.limits.step_limit_m) & (
+            (offset + moves).norm(dim=1) <= self.limits.workspace_radius_m)
+        moves = moves[feasible]
+        if len(moves) == 0:
+            return np.zeros((0, 2))
+        h = self.config.horizon
+        # The state after the press's move: a plan that stays there (waypoints all equal).
+        plans = torch.cat([moves[:, None, :], torch.zeros(len(moves), h - 1, 2, device=self.device)], dim=1)
+        scored = cost(plans)
+        c = torch.where(torch.isnan(scored), torch.inf, scored).double().cpu().numpy()
+        pts = moves.double().cpu().numpy()
+        taken = np.stack([centre.double().cpu().numpy(), np.zeros(2)])  # the move; here, probed
+        if visited is not None:
+            taken = np.concatenate([taken, visited.double().cpu().numpy()])
+        free = np.ones(len(pts), dtype=bool)
+        for q in taken:
+            free &= np.linalg.norm(pts - q, axis=1) >= cfg.press_spacing_m
+        out: list[NDArray[np.float64]] = []
+        while len(out) < cfg.presses and free.any():
+            i = int(np.argmin(np.where(free, c, np.inf)))
+            out.append(pts[i])
+            free &= np.linalg.norm(pts - pts[i], axis=1) >= cfg.press_spacing_m
+        return np.array(out).reshape(-1, 2)
 
 
 def make_cem_policy(

@@ -78,3 +78,21 @@ class Policy(abc.ABC):
             raise ValueError(f"{len(states)} states need {len(states) - 1} past actions, got {len(actions)}")
         offset = actions.sum(axis=0) if len(actions) else np.zeros(2)
         return self.limits.clip(self.propose(states, actions), offset)
+
+    def alternatives(
+        self, states: NDArray[np.float64], actions: NDArray[np.float64], action: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Further moves worth an upright press alone when the press after `action` misses.
+
+        The episode presses them, best first, before it measures the next state (a press
+        costs a fraction of a multi-pose probe). They are moves from the same position as
+        `action` (the latest state's), within the limits; the default has none.
+
+        Args:
+            states, actions: as for `act`.
+            action: the move `act` returned.
+
+        Returns:
+            (k, 2) moves in metres, k >= 0.
+        """
+        return np.zeros((0, 2))

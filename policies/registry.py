@@ -10,7 +10,7 @@ from policies.data import GridDataset
 from policies.dynamics import DynamicsModel
 from policies.mpc import make_cem_policy
 from policies.policy import MoveLimits, Policy
-from policies.rl import RLConfig, RLPolicy, train_a2c
+from policies.rl import RL_PRESSES, RLConfig, RLPolicy, train_a2c
 
 #: Registry names, in the order the CLI lists them.
 POLICY_NAMES = ("mpc", "rl", "spiral", "random", "nn")
@@ -44,10 +44,16 @@ def _mpc(model: DynamicsModel | None, dataset: GridDataset | None, limits: MoveL
 def _rl(model: DynamicsModel | None, dataset: GridDataset | None, limits: MoveLimits, seed: int,
         options: dict[str, Any]) -> Policy:
     path = options.pop("policy_path", None)
+    presses = int(options.pop("presses", RL_PRESSES))
+    if presses < 0:
+        raise PolicyError(f"policy 'rl': presses must be >= 0, got {presses}")
     if path is not None:
         if options:
             raise PolicyError(f"policy 'rl' from a file takes no other options, got {sorted(options)}")
-        return RLPolicy.load(path, limits)
+        loaded = RLPolicy.load(path, limits)
+        # The model it imagines its next points in (`RLPolicy.alternatives`), where given.
+        loaded.model, loaded.presses = (model.eval(), presses) if model is not None else (None, 0)
+        return loaded
     device = options.pop("device", "cpu")
     progress = bool(options.pop("progress", False))
     try:
@@ -57,6 +63,7 @@ def _rl(model: DynamicsModel | None, dataset: GridDataset | None, limits: MoveLi
     result = train_a2c(_need_model("rl", model), _need_dataset("rl", dataset), config, seed=seed,
                        device=device, progress=progress)
     result.policy.limits = limits
+    result.policy.model, result.policy.presses = model, presses
     return result.policy
 
 
@@ -105,7 +112,8 @@ def make_policy(name: str, model: DynamicsModel | None, dataset: GridDataset | N
         seed: seeds whatever the builder draws (RL training).
         **options: per policy: `mpc` takes `MPCConfig`/`CEMConfig` fields and `device`;
             `rl` takes `policy_path` (a trained file) or `RLConfig` fields, `device`,
-            `progress` (it then trains inside `model`); `spiral` takes `pitch_m`,
+            `progress` (it then trains inside `model`), and `presses` (`RLPolicy.presses`,
+            default `RL_PRESSES`; 0 without a model); `spiral` takes `pitch_m`,
             `spacing_m`; `random` takes `step_m`; `nn` takes `alpha`, `beta`.
 
     Raises:

@@ -52,6 +52,18 @@ log = logging.getLogger(__name__)
 #: (E = +x, N = +y). Diagonals are one grid step along both axes, so every move lands on a
 #: grid neighbour when the episode starts on the grid.
 DIRECTION_NAMES = ("E", "S", "W", "N", "NE", "SW", "SE", "NW")
+#: Default `RLPolicy.presses` where the policy has its model (`policies.registry`). Table I,
+#: seed 0, 100 trials per hole (round / square / triangle / ellipse / hexagon / x-15), robot
+#: time per success: 8.8 / 8.2 / 9.9 / 9.6 / 8.8 / 9.2 s with 16, 8.8 / 9.7 / 11.3 / 10.9 /
+#: 9.3 / 9.9 s with 8, 21.9 / 16.8 / 18.0 / 20.8 / 22.2 / 21.1 s with none (the paper's: 2.6-3.4
+#: probes per success); success 1.00 on all six with 16 at seeds 0 and 1 (without: down to
+#: 0.98 and 0.93). 24 presses: triangle-15 9.6 / 9.4 s at seeds 0 / 1 against 9.9 / 9.3. The
+#: best-first search against the greedy path alone (8 presses): round-15 8.8 s against 9.9,
+#: hexagon-15 9.3 against 11.7. Predicting each point in one step from the latest probe
+#: instead of along the path (as MPC does): triangle-15 10.5 s against 9.9, ellipse-15 9.2
+#: against 9.6.
+RL_PRESSES = 16
+
 DIRECTIONS = np.array(
     [[1, 0], [0, -1], [-1, 0], [0, 1], [1, 1], [-1, -1], [1, -1], [-1, 1]], dtype=np.float64
 )
@@ -557,15 +569,24 @@ class RLPolicy(Policy):
         meta: provenance saved with the policy.
         avoid_revisits: never move back onto a position already probed in this episode
             (see `propose`).
+        model: the learned dynamics the actors were trained in, for `alternatives`; None:
+            no alternatives.
+        presses: how many points of the actors' imagined paths to offer for upright
+            presses after a move (`alternatives`); 0: the paper's policy, one move per probe.
     """
 
     name = "rl"
 
     def __init__(self, actor: nn.Module | Sequence[nn.Module], norm: Normaliser, unit_m: float,
                  limits: MoveLimits | None = None, hidden: int = 64, meta: dict[str, Any] | None = None,
-                 avoid_revisits: bool = True) -> None:
+                 avoid_revisits: bool = True, model: DynamicsModel | None = None,
+                 presses: int = 0) -> None:
         super().__init__(limits)
+        if presses < 0:
+            raise ValueError(f"presses must be >= 0, got {presses}")
         self.avoid_revisits = avoid_revisits
+        self.model = model.eval() if model is not None else None
+        self.presses = int(presses)
         self.actors = [a.eval() for a in ([actor] if isinstance(actor, nn.Module) else actor)]
         if not self.actors:
             raise ValueError("RLPolicy needs at least one actor")
@@ -613,6 +634,73 @@ class RLPolicy(Policy):
             if np.min(np.linalg.norm(path - target, axis=1)) > tol:
                 return DIRECTIONS[idx] * self.unit_m
         return DIRECTIONS[ranking[0]] * self.unit_m
+
+    @torch.inference_mode()
+    def alternatives(self, states: NDArray[np.float64], actions: NDArray[np.float64],
+                     action: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The most probable next points of the actors' paths through the learned dynamics.
+
+        A best-first search over imagined unit-move sequences from the point `action`
+        reaches: a sequence's priority is the product of the actors' probabilities of its
+        moves, each move's probability read from the state the model predicts before it
+        (with its memory of the episode, as in training). Each popped sequence's end point
+        is one alternative (a move from the current position); positions already probed,
+        already offered or outside the limits are skipped. Up to `presses`, best first.
+        """
+        import heapq
+
+        if self.model is None or self.presses == 0:
+            return np.zeros((0, 2))
+        model = self.model
+        s = torch.as_tensor(np.asarray(states, dtype=np.float64), dtype=torch.float32)
+        a = torch.as_tensor(np.asarray(actions, dtype=np.float64), dtype=torch.float32).reshape(-1, 2)
+        hidden = None
+        if len(a):
+            _, hidden = model(s[None, :-1], a[None])
+        done = np.asarray(actions, dtype=np.float64).reshape(-1, 2)
+        offset = done.sum(axis=0) if len(done) else np.zeros(2)
+        # positions relative to the current one: the probed path, then the move's point
+        taken = [p - offset for p in np.vstack([np.zeros((1, 2)), np.cumsum(done, axis=0)])]
+        first = np.asarray(action, dtype=np.float64).reshape(2)
+        taken.append(first)
+        tol = 0.25 * self.unit_m
+
+        def fresh(target: NDArray[np.float64]) -> bool:
+            if (np.linalg.norm(target) > self.limits.step_limit_m
+                    or np.linalg.norm(offset + target) > self.limits.workspace_radius_m):
+                return False
+            return min(float(np.linalg.norm(target - q)) for q in taken) > tol
+
+        # heap of (-log probability, tie-break, end point, parent state, parent memory, move)
+        heap: list[tuple[float, int, NDArray[np.float64], torch.Tensor, Any, NDArray[np.float64]]] = []
+        count = 0
+        last_move = torch.as_tensor(first.reshape(1, 1, 2), dtype=torch.float32)
+        node_state, node_hidden = model(s[None, -1:], last_move, hidden)
+        node_logp, node_pos = 0.0, first
+        out: list[NDArray[np.float64]] = []
+        while True:
+            z = ((node_state[0, -1] - self._mean) / self._std).clamp(-10, 10)
+            probs = self.probabilities(z[None])[0].double().numpy()
+            for idx in range(len(DIRECTIONS)):
+                step = DIRECTIONS[idx] * self.unit_m
+                target = node_pos + step
+                if probs[idx] > 0 and fresh(target):
+                    count += 1
+                    heapq.heappush(heap, (-(node_logp + math.log(probs[idx])), count, target,
+                                          node_state, node_hidden, step))
+            while heap and not fresh(heap[0][2]):
+                heapq.heappop(heap)
+            if not heap or len(out) == self.presses:
+                break
+            neg, _, node_pos, parent_state, parent_hidden, step = heapq.heappop(heap)
+            node_logp = -neg
+            taken.append(node_pos)
+            out.append(node_pos)
+            if len(out) == self.presses:
+                break
+            move = torch.as_tensor(step.reshape(1, 1, 2), dtype=torch.float32)
+            node_state, node_hidden = model(parent_state, move, parent_hidden)
+        return np.array(out).reshape(-1, 2)
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write one `.pt` file (tensors and plain types only; loads with weights_only)."""

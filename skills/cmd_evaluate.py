@@ -50,6 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="models (fine-tuned on the same points, other training seeds) the RL policy "
                    "is trained in, one actor each (default 3; 1: a single policy; with --model, "
                    "the one model given)")
+    p.add_argument("--rl-presses", type=int, default=None, metavar="N",
+                   help="points of the RL actors' imagined path pressed upright after each move, "
+                   "before the next probe (default: policies.rl.RL_PRESSES; 0: the paper's policy)")
     p.add_argument("--workers", type=int, default=2, help="trial processes")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -104,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--policy: {args.policy!r}; choose from {', '.join(POLICY_NAMES)}")
     if args.rl_members is not None and args.rl_members < 1:
         raise ConfigError(f"--rl-members: {args.rl_members} must be >= 1")
+    if args.rl_presses is not None and args.rl_presses < 0:
+        raise ConfigError(f"--rl-presses: {args.rl_presses} must be >= 0")
     if args.trials < 1 or args.max_steps < 1 or args.workers < 1:
         raise ConfigError(f"--trials {args.trials}, --max-steps {args.max_steps} and --workers "
                           f"{args.workers} must be >= 1")
@@ -119,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         policies=policies, trials=args.trials, seed=args.seed, points=_ints(args.points, "--points"),
         episode=replace(base.episode, max_steps=args.max_steps), spiral_max_steps=args.spiral_max_steps,
         workers=args.workers, rl_updates=args.rl_updates, rl_members=args.rl_members,
-        mpc_options=_mpc_options(args.mpc_option),
+        mpc_options=_mpc_options(args.mpc_option), rl_presses=args.rl_presses,
     )
     report = evaluate(holes, config, model=args.model, rl_policy=args.rl_policy,
                       progress=not args.no_progress, base=args.base)

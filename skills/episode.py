@@ -4,9 +4,11 @@ The trial starts at an offset from the hole (the rough-alignment error), then fo
 `max_steps` moves: measure the state (the 5-pose probe; a single upright press for
 policies that need no state, such as the spiral), stop when the upright probe went in,
 else ask the policy for the next move. The success check is the upright press alone, made
-before the other four poses, so a probe that finds the peg in costs one press, not five. It
-records the positions, states, moves and the simulated robot time (the sim's clock advances
-with every motion at the probe's speeds).
+before the other four poses, so a probe that finds the peg in costs one press, not five.
+A policy with alternatives (MPC's next-best points, `Policy.alternatives`) gets its move's
+point and then those pressed upright, about 0.4 s each, before the next probe. It records
+the positions, states, moves and the simulated robot time (the sim's clock advances with
+every motion at the probe's speeds).
 """
 
 from __future__ import annotations
@@ -63,7 +65,9 @@ class EpisodeResult:
         inserted: (n,) the upright probe went in at that probe.
         robot_time_s: simulated (or, on hardware, wall) robot time from the first probe to
             the end of the last.
-        policy_time_s: wall time spent in `policy.act`.
+        policy_time_s: wall time spent in `policy.act` (and `policy.alternatives`).
+        presses: upright presses made between probes at the points a move reached or the
+            policy's alternatives (`Policy.alternatives`); the probes are not counted.
         error: a device error that ended the trial early, else None.
     """
 
@@ -75,6 +79,7 @@ class EpisodeResult:
     inserted: NDArray[np.bool_]
     robot_time_s: float
     policy_time_s: float
+    presses: int = 0
     error: str | None = None
 
     @property
@@ -88,7 +93,8 @@ class EpisodeResult:
             "success": self.success, "steps": self.steps,
             "offsets_m": self.offsets_m.tolist(), "actions_m": self.actions_m.tolist(),
             "inserted": self.inserted.tolist(), "distances_m": self.distances_m.tolist(),
-            "robot_time_s": self.robot_time_s, "policy_time_s": self.policy_time_s, "error": self.error,
+            "robot_time_s": self.robot_time_s, "policy_time_s": self.policy_time_s,
+            "presses": self.presses, "error": self.error,
         }
 
 
@@ -167,6 +173,7 @@ def run_episode(
     inserted: list[bool] = []
     actions: list[NDArray[np.float64]] = []
     policy_s = 0.0
+    presses = 0
     error: str | None = None
     success = False
     t0 = _clock(cell)
@@ -177,12 +184,28 @@ def run_episode(
                                                        config.probe.rotation_speed_rps),
                              config.probe.accel_mps2, timeout_s=10.0)
         t0 = _clock(cell)
+
+        def press(offset: NDArray[np.float64]) -> bool:
+            """An upright press alone at `offset` from the hole: did the peg go in?"""
+            _settle(cell)
+            xy = (float(centre[0] + offset[0]), float(centre[1] + offset[1]))
+            return multipose_probe(cell.arm, cell.ft_sensor, xy, float(surface_z_m), config.probe,
+                                   float(peg_radius_m), peg_outline, poses=1,
+                                   stop_when_inserted=True, material=material).inserted
+
+        pressed = False  # the current point had its upright press after the last move
         for t in range(config.max_steps + 1):
+            full = needs_state and t < config.max_steps
+            if pressed and not full:
+                # The last move's press was the final check: record it as that check.
+                offsets.append(pos.copy())
+                states.append(np.zeros(STATE_DIM))
+                inserted.append(False)
+                break
             xy = (float(centre[0] + pos[0]), float(centre[1] + pos[1]))
             # The upright press alone tells success; the 4 tilted poses (most of a probe's
             # robot time) are only spent when the peg is not in and the policy needs the state.
             _settle(cell)  # as grid sampling does before every probe
-            full = needs_state and t < config.max_steps
             probe = multipose_probe(cell.arm, cell.ft_sensor, xy, float(surface_z_m), config.probe,
                                     float(peg_radius_m), peg_outline, poses=N_POSES if full else 1,
                                     stop_when_inserted=True, material=material)
@@ -197,10 +220,30 @@ def run_episode(
             if t == config.max_steps:
                 break
             w0 = time.monotonic()
-            a = policy.act(np.array(states), np.array(actions).reshape(-1, 2))
+            history = np.array(actions).reshape(-1, 2)
+            a = policy.act(np.array(states), history)
+            alternatives = policy.alternatives(np.array(states), history, a)
             policy_s += time.monotonic() - w0
             actions.append(np.asarray(a, dtype=np.float64))
-            pos = pos + a
+            base, pos = pos, pos + a
+            pressed = False
+            if len(alternatives):
+                # Cheap presses first: the move's own point, then the policy's next best.
+                # Where one goes in, that point is the trial's last; the move recorded is
+                # the one made to it.
+                for move in [a, *alternatives]:
+                    presses += 1
+                    if press(base + move):
+                        actions[-1] = np.asarray(move, dtype=np.float64)
+                        pos = base + move
+                        offsets.append(pos.copy())
+                        states.append(np.zeros(STATE_DIM))
+                        inserted.append(True)
+                        success = True
+                        break
+                if success:
+                    break
+                pressed = True
     except DeviceError as e:
         error = f"{type(e).__name__}: {e}"
         log.warning("trial ended by a device error: %s", error)
@@ -208,5 +251,5 @@ def run_episode(
         success=success, steps=len(actions),
         offsets_m=np.array(offsets).reshape(-1, 2), states=np.array(states).reshape(-1, STATE_DIM),
         actions_m=np.array(actions).reshape(-1, 2), inserted=np.array(inserted, dtype=bool),
-        robot_time_s=_clock(cell) - t0, policy_time_s=policy_s, error=error,
+        robot_time_s=_clock(cell) - t0, policy_time_s=policy_s, presses=presses, error=error,
     )

@@ -176,6 +176,7 @@ def summarise(trials: Sequence[dict[str, Any]], max_steps: int) -> dict[str, Any
         "trials": n, "successes": k, "success_rate": k / n if n else 0.0, "ci95": [lo, hi],
         "mean_steps_success": float(np.mean([t["steps"] for t in wins])) if wins else None,
         "mean_steps": float(np.mean([t["steps"] for t in trials])) if trials else None,
+        "mean_presses": float(np.mean([t.get("presses", 0) for t in trials])) if trials else None,
         "robot_time_per_trial_s": float(robot.mean()) if n else None,
         "robot_time_per_success_s": float(robot.sum() / k) if k else None,
         "distance_per_step_mm": (np.nanmean(dist, axis=0) * 1e3).tolist() if n else [],
@@ -205,6 +206,8 @@ class EvalConfig:
             adapts them; None: `skills.adaptation.POLICY_MEMBERS` (a given `model` is one).
         mpc_options: `MPCConfig`/`CEMConfig` overrides for the mpc policy, as (key, value)
             pairs (e.g. (("horizon", 6), ("rollout", "recurrent")) for the paper's planner).
+        rl_presses: points of the RL actors' imagined path pressed after each move
+            (`RLPolicy.alternatives`); None: `policies.rl.RL_PRESSES`; 0: the paper's policy.
     """
 
     policies: tuple[str, ...]
@@ -218,10 +221,23 @@ class EvalConfig:
     rl_updates: int | None = None
     rl_members: int | None = None
     mpc_options: tuple[tuple[str, Any], ...] = ()
+    rl_presses: int | None = None
 
     def __post_init__(self) -> None:
         if self.rl_members is not None and self.rl_members < 1:
             raise ValueError(f"rl_members must be >= 1, got {self.rl_members}")
+        if self.rl_presses is not None and self.rl_presses < 0:
+            raise ValueError(f"rl_presses must be >= 0, got {self.rl_presses}")
+
+    def options_for(self, policy: str) -> tuple[tuple[str, Any], ...]:
+        """The `make_policy` options of `policy`'s trials."""
+        if policy == "mpc":
+            return self.mpc_options
+        if policy == "rl":
+            from policies.rl import RL_PRESSES
+
+            return (("presses", RL_PRESSES if self.rl_presses is None else self.rl_presses),)
+        return ()
 
 
 def _episode_for(policy: str, cfg: EvalConfig) -> EpisodeConfig:
@@ -313,7 +329,7 @@ def evaluate(
                                 model_path=str(model_path) if model_path and name in MODEL_POLICIES else None,
                                 dataset_path=str(dataset_path) if dataset_path else None,
                                 rl_path=str(rl_path) if rl_path else None,
-                                options=config.mpc_options if name == "mpc" else ())
+                                options=config.options_for(name))
                     for i in range(config.trials)
                 ]
                 t0 = time.monotonic()
@@ -352,8 +368,8 @@ def markdown_table(report: dict[str, Any]) -> str:
     """The per-hole table, beside the paper's Table I figures."""
     lines = [
         "| hole | policy | K | trials | success | 95 % CI | paper | mean steps (succ.) "
-        "| robot s / trial | robot s / success | final dist. mm |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| presses / trial | robot s / trial | robot s / success | final dist. mm |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["results"]:
         s = r["summary"]
@@ -361,10 +377,11 @@ def markdown_table(report: dict[str, Any]) -> str:
         steps = "" if s["mean_steps_success"] is None else f"{s['mean_steps_success']:.2f}"
         per_succ = "" if s["robot_time_per_success_s"] is None else f"{s['robot_time_per_success_s']:.1f}"
         final = f"{s['distance_per_step_mm'][-1]:.2f}" if s["distance_per_step_mm"] else ""
+        presses = "" if s.get("mean_presses") is None else f"{s['mean_presses']:.2f}"
         lines.append(
             f"| {s['hole']} | {s['policy']} | {s['points'] if s['policy'] in MODEL_POLICIES else '-'} "
             f"| {s['trials']} | {s['success_rate']:.2f} "
-            f"| {s['ci95'][0]:.2f}-{s['ci95'][1]:.2f} | {paper} | {steps} "
+            f"| {s['ci95'][0]:.2f}-{s['ci95'][1]:.2f} | {paper} | {steps} | {presses} "
             f"| {s['robot_time_per_trial_s']:.1f} | {per_succ} | {final} |"
         )
     return "\n".join(lines) + "\n"

@@ -52,6 +52,47 @@ def test_multipose_states_are_recorded_for_state_policies(round15) -> None:  # t
     assert np.linalg.norm(measured[0] - measured[-1]) > 0 or len(measured) == 1
 
 
+class _Scripted(RandomWalkPolicy):
+    """Moves by `move`, then offers `others` (moves from the same point) for presses."""
+
+    def __init__(self, move: tuple[float, float], others: list[tuple[float, float]]) -> None:
+        super().__init__()
+        self.move, self.others = np.array(move), np.array(others).reshape(-1, 2)
+
+    def propose(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return self.move
+
+    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray) -> np.ndarray:
+        return self.others
+
+
+def test_presses_after_a_missed_move_find_the_hole_without_a_second_probe(round15) -> None:  # type: ignore[no-untyped-def]
+    start = np.array([0.0, -0.0021])
+    # the move lands 0.9 mm short, the first alternative 1.0 mm off, the second on the hole
+    policy = _Scripted((0.0, 0.0012), [(0.0005, 0.0012), (0.0, 0.0021)])
+    res = run_episode(round15, policy, None, start, EpisodeConfig(max_steps=6), seed=0)
+    assert res.success and res.error is None
+    assert res.steps == 1 and res.presses == 3
+    np.testing.assert_allclose(res.actions_m, [[0.0, 0.0021]])  # the move made to the hit
+    np.testing.assert_allclose(res.offsets_m, [start, [0.0, 0.0]], atol=1e-12)
+    assert res.inserted.tolist() == [False, True]
+    # one probe and three presses: less robot time than two probes
+    probe_only = run_episode(round15, _Scripted((0.0, 0.0012), []), None, start,
+                             EpisodeConfig(max_steps=1), seed=0)
+    assert not probe_only.success and probe_only.presses == 0 and len(probe_only.offsets_m) == 2
+    assert res.robot_time_s < 1.5 * probe_only.robot_time_s
+
+
+def test_presses_after_the_last_move_are_its_final_check(round15) -> None:  # type: ignore[no-untyped-def]
+    start = np.array([0.0, -0.0021])
+    res = run_episode(round15, _Scripted((0.0, 0.0012), [(0.0005, 0.0012)]), None, start,
+                      EpisodeConfig(max_steps=1), seed=0)
+    assert not res.success and res.steps == 1 and res.presses == 2
+    # no press repeated after the budget: the moved-to point is recorded as the final check
+    np.testing.assert_allclose(res.offsets_m, [start, [0.0, -0.0009]], atol=1e-12)
+    assert res.inserted.tolist() == [False, False] and not res.states[-1].any()
+
+
 def test_trials_are_pure_functions_of_config_and_seed() -> None:
     hole = get_hole("round-15")
     ep = EpisodeConfig(max_steps=3)

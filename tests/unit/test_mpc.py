@@ -205,3 +205,71 @@ def test_anchored_cost_averages_the_anchors_and_checks_its_option() -> None:
     with pytest.raises(ValueError, match="anchors"):
         MPCConfig(anchors=-1)
 
+
+
+def _field_cost(model: LinearFieldDynamics, policy: CEMPolicy, offsets: np.ndarray) -> np.ndarray:
+    pred = torch.as_tensor(model.state_at(offsets), dtype=torch.float32)[:, None, :]
+    assert policy._goal is not None
+    return goal_cost(pred, policy._goal, 0.05, 1.0).numpy()
+
+
+def test_alternatives_are_the_next_cheapest_points_apart_from_each_other() -> None:
+    model = LinearFieldDynamics()
+    hole = np.array([0.0012, -0.0004])
+    policy = make_cem_policy(model)
+    policy.reset(model.state_at(hole), seed=0)
+    start = np.array([0.0, 0.0])
+    states = model.state_at(start[None])
+    action = np.array([0.0020, 0.0003])  # a move that missed: the hole lies 1.1 mm from it
+    alts = policy.alternatives(states, np.zeros((0, 2)), action)
+    cfg = policy.config
+    assert alts.shape == (cfg.presses, 2)
+    # apart from the move, from the probed start and from each other; near the move
+    pts = np.concatenate([action[None], start[None], alts])
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    assert d[np.triu_indices(len(pts), 1)].min() >= cfg.press_spacing_m - 1e-9
+    assert np.linalg.norm(alts - action, axis=1).max() <= cfg.press_radius_m + 1e-6
+    # best first, and each the cheapest lattice point left: a brute-force greedy agrees
+    costs = _field_cost(model, policy, alts)
+    assert np.all(np.diff(costs) >= -1e-6)
+    n = round(cfg.press_radius_m / cfg.press_grid_m)
+    ticks = np.arange(-n, n + 1) * cfg.press_grid_m
+    lattice = np.stack(np.meshgrid(ticks, ticks), -1).reshape(-1, 2)
+    lattice = action + lattice[np.linalg.norm(lattice, axis=1) <= cfg.press_radius_m + 1e-9]
+    lattice_cost = _field_cost(model, policy, lattice)
+    taken = [action, start]
+    for alt in alts:
+        free = np.all([np.linalg.norm(lattice - q, axis=1) >= cfg.press_spacing_m for q in taken], axis=0)
+        best = lattice[free][np.argmin(lattice_cost[free])]
+        np.testing.assert_allclose(alt, best, atol=1e-6)
+        taken.append(alt)
+    # the first lies toward the hole: closer to it than the move is
+    assert np.linalg.norm(alts[0] - hole) < np.linalg.norm(action - hole)
+
+
+def test_alternatives_stay_within_the_limits_and_can_be_turned_off() -> None:
+    model = LinearFieldDynamics()
+    limits = MoveLimits(step_limit_m=0.0022, workspace_radius_m=0.0025)
+    policy = make_cem_policy(model, limits)
+    policy.reset(model.state_at(np.array([0.004, 0.0])), seed=0)
+    states = model.state_at(np.array([[0.0, 0.0], [0.001, 0.0]]))
+    alts = policy.alternatives(states, np.array([[0.001, 0.0]]), np.array([0.0012, 0.0]))
+    assert len(alts) > 0
+    assert np.linalg.norm(alts, axis=1).max() <= limits.step_limit_m + 1e-9
+    assert np.linalg.norm(alts + [0.001, 0.0], axis=1).max() <= limits.workspace_radius_m + 1e-9
+    off = make_cem_policy(model, limits, presses=0)
+    off.reset(model.state_at(np.zeros(2)), seed=0)
+    assert off.alternatives(states, np.array([[0.001, 0.0]]), np.zeros(2)).shape == (0, 2)
+    with pytest.raises(ValueError, match="presses"):
+        MPCConfig(presses=-1)
+    with pytest.raises(ValueError, match="press_spacing_m"):
+        MPCConfig(press_spacing_m=0.0)
+
+
+def test_alternatives_avoid_points_the_model_cannot_score() -> None:
+    model = NaNDynamics()
+    policy = make_cem_policy(model, presses=4)
+    policy.reset(model.state_at(np.zeros(2)), seed=0)
+    states = model.state_at(np.array([[-0.002, 0.0]]))
+    alts = policy.alternatives(states, np.zeros((0, 2)), np.array([-0.0005, 0.0]))
+    assert len(alts) == 4 and np.all(alts[:, 0] <= 0.0)

@@ -373,3 +373,53 @@ def test_obs_noise_reaches_what_the_actor_reads_not_the_episodes(monkeypatch) ->
     assert 0.1 < spread < 10.0
     assert float(d.std()) == pytest.approx(0.7 * spread, rel=0.05)
     assert abs(float(d.mean())) < 0.02
+
+
+def _fixed_policy(probs: list[float], **kwargs) -> RLPolicy:  # type: ignore[no-untyped-def]
+    norm = Normaliser(np.zeros(30), np.ones(30))
+    return RLPolicy([_FixedProbabilities(probs)], norm, 0.001, model=LinearFieldDynamics(), **kwargs)
+
+
+def test_alternatives_follow_the_most_probable_imagined_paths_first() -> None:
+    # E 0.6, N 0.3, the rest 0.1 / 6: paths E (0.6), E E (0.36), N (0.3), E E E (0.216), ...
+    probs = [0.6, 0.1 / 6, 0.1 / 6, 0.3, 0.1 / 6, 0.1 / 6, 0.1 / 6, 0.1 / 6]
+    policy = _fixed_policy(probs, presses=4)
+    action = np.array([0.0, -0.002])
+    alts = policy.alternatives(np.zeros((1, 30)), np.zeros((0, 2)), action)
+    e, n = np.array([0.001, 0.0]), np.array([0.0, 0.001])
+    np.testing.assert_allclose(alts, [action + e, action + 2 * e, action + n, action + 3 * e], atol=1e-12)
+    # a point already probed is never offered: the start is action + n here
+    start_at_n = policy.alternatives(np.zeros((2, 30)), np.array([[0.0, 0.0]]), -n)
+    assert not np.any(np.all(np.isclose(start_at_n, 0.0, atol=1e-12), axis=1))
+    assert len(start_at_n) == 4
+
+
+def test_alternatives_stay_within_the_limits_and_need_the_model() -> None:
+    probs = [0.93] + [0.01] * 7  # always E
+    limits = MoveLimits(step_limit_m=0.0035, workspace_radius_m=0.004)
+    policy = _fixed_policy(probs, presses=10, limits=limits)
+    alts = policy.alternatives(np.zeros((1, 30)), np.zeros((0, 2)), np.array([0.001, 0.0]))
+    assert len(alts) == 10
+    assert np.linalg.norm(alts, axis=1).max() <= 0.0035 + 1e-12
+    assert np.allclose(alts[:2], [[0.002, 0.0], [0.003, 0.0]])  # E while the step limit lets it
+    assert _fixed_policy(probs, presses=0).alternatives(np.zeros((1, 30)), np.zeros((0, 2)),
+                                                       np.zeros(2)).shape == (0, 2)
+    no_model = RLPolicy([_FixedProbabilities(probs)], Normaliser(np.zeros(30), np.ones(30)), 0.001, presses=3)
+    assert no_model.alternatives(np.zeros((1, 30)), np.zeros((0, 2)), np.zeros(2)).shape == (0, 2)
+    with pytest.raises(ValueError, match="presses"):
+        _fixed_policy(probs, presses=-1)
+
+
+def test_a_policy_file_gets_its_model_and_presses_from_the_registry(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from policies.registry import PolicyError, make_policy
+    from policies.rl import mlp
+
+    path = tmp_path / "p.pt"
+    RLPolicy(mlp(30, 64, 8), Normaliser(np.zeros(30), np.ones(30)), 0.001).save(path)
+    model = LinearFieldDynamics()
+    with_model = make_policy("rl", model, None, MoveLimits(), 0, policy_path=str(path), presses=5)
+    assert isinstance(with_model, RLPolicy) and with_model.model is model and with_model.presses == 5
+    alone = make_policy("rl", None, None, MoveLimits(), 0, policy_path=str(path), presses=5)
+    assert isinstance(alone, RLPolicy) and alone.model is None and alone.presses == 0
+    with pytest.raises(PolicyError, match="presses"):
+        make_policy("rl", model, None, MoveLimits(), 0, policy_path=str(path), presses=-2)
