@@ -29,6 +29,7 @@ class Episode:
         actions: moves a_1..a_{t-1} made after each state, metres.
         probe_xy_m: the xy of each probe, base frame (the path the summary draws).
         depths_m: depth below the surface the upright probe reached, per probe.
+        presses_xy_m: the xy of each upright press between probes (`PressAlternatives`).
         inserted: the last probe went in.
         predictions: the dynamics model's prediction of each state from F_2 on.
         prediction_errors: the paper's Err between each prediction and the measured state.
@@ -44,6 +45,7 @@ class Episode:
     actions: list[NDArray[np.float64]] = field(default_factory=list)
     probe_xy_m: list[NDArray[np.float64]] = field(default_factory=list)
     depths_m: list[float] = field(default_factory=list)
+    presses_xy_m: list[NDArray[np.float64]] = field(default_factory=list)
     inserted: bool = False
     predictions: list[NDArray[np.float64]] = field(default_factory=list)
     prediction_errors: list[float] = field(default_factory=list)

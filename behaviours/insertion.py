@@ -364,6 +364,8 @@ class PolicyStep(PortBehaviour, JobBehaviour):
         in clearance_m (float): height of the peg tip above the surface while moving, m.
         in speed_mps (float): move speed, m/s.
         out action (ndarray (2,)): the move made, m.
+        out alternatives (ndarray (k, 2)): base-frame xy of the policy's next-best points,
+            for `PressAlternatives` (`Policy.alternatives`: MPC's; none for the others).
 
     Setup: cell=Cell, runtime=Runtime.
     """
@@ -378,7 +380,10 @@ class PolicyStep(PortBehaviour, JobBehaviour):
         "clearance_m": port(float, "peg tip height above the surface while moving, m", default=0.002),
         "speed_mps": port(float, "move speed, m/s", default=0.05),
     }
-    OUTPUT_PORTS = {"action": port(np.ndarray, "the move made (dx, dy), m")}
+    OUTPUT_PORTS = {
+        "action": port(np.ndarray, "the move made (dx, dy), m"),
+        "alternatives": port(np.ndarray, "(k, 2) base-frame xy of the policy's next-best points, m"),
+    }
 
     def __init__(self, name: str, **kwargs: Any) -> None:
         super().__init__(name=name, **kwargs)
@@ -400,7 +405,7 @@ class PolicyStep(PortBehaviour, JobBehaviour):
         self._episode = ep
         self._cfg = {k: self.read(k) for k in self.INPUT_PORTS if k != "episode"}
 
-    def run_job(self) -> np.ndarray:
+    def run_job(self) -> tuple[np.ndarray, np.ndarray]:
         assert self.runtime is not None and self._episode is not None and self.cell is not None
         ep, cfg = self._episode, self._cfg
         limits = MoveLimits(
@@ -409,7 +414,10 @@ class PolicyStep(PortBehaviour, JobBehaviour):
         policy = self.runtime.policy(str(cfg["policy"]), ep.hole, str(cfg["model"]), limits)
         if not ep.actions:
             policy.reset(self.runtime.goal_state(ep.hole), self.runtime.seed)
-        action = np.asarray(policy.act(ep.states_array(), ep.actions_array()), dtype=np.float64).reshape(2)
+        states, actions = ep.states_array(), ep.actions_array()
+        action = np.asarray(policy.act(states, actions), dtype=np.float64).reshape(2)
+        others = np.asarray(policy.alternatives(states, actions, action), dtype=np.float64).reshape(-1, 2)
+        others = ep.xy_m + others
         target_xy = ep.xy_m + action
         z = ep.surface_z_m + float(cfg["clearance_m"])
         target = Pose((float(target_xy[0]), float(target_xy[1]), z), tuple(UPRIGHT.as_rotvec()))
@@ -418,7 +426,7 @@ class PolicyStep(PortBehaviour, JobBehaviour):
         turn = (self.cell.arm.tcp_pose().rotation().inv() * target.rotation()).magnitude()
         speed = speed_for_rotation(turn, float(cfg["speed_mps"]), self.runtime.probe.rotation_speed_rps)
         self.cell.arm.move_linear(target, speed, self.runtime.probe.accel_mps2, timeout_s=10.0)
-        return action
+        return action, others
 
     def running_message(self) -> str:
         return f"planning and moving ({self._cfg.get('policy', '?')})"
@@ -427,11 +435,121 @@ class PolicyStep(PortBehaviour, JobBehaviour):
         if self._episode is not None:
             self._episode.errors.append(f"step {self._episode.steps}: {type(error).__name__}: {error}")
 
-    def on_result(self, action: np.ndarray) -> py_trees.common.Status:
+    def on_result(self, result: tuple[np.ndarray, np.ndarray]) -> py_trees.common.Status:
         ep = self._episode
         assert ep is not None
+        action, others = result
         ep.actions.append(action)
         ep.xy_m = ep.xy_m + action
         self.write("action", action)
+        self.write("alternatives", others)
         self.feedback_message = f"moved ({action[0] * 1e3:+.2f}, {action[1] * 1e3:+.2f}) mm"
+        return SUCCESS
+
+
+class PressAlternatives(PortBehaviour, JobBehaviour):
+    """Press the point the last move reached, then the policy's next-best points, upright.
+
+    A press is one upright guarded descent (about 0.4 s of robot time, a multi-pose probe
+    about 6 s), so where the policy ranks more points than the one it moved to (MPC:
+    `Policy.alternatives`), they are tried before the next state is measured. It stops at
+    the first that goes in and leaves the peg there; the episode then reads as if the move
+    had gone to that point and its probe had gone in.
+
+    SUCCESS: a press went in. FAILURE: none did (the next probe measures the moved-to
+    point), there are no alternatives (nothing is pressed: the next probe's upright press
+    is the check), or a device error (the message says). RUNNING: pressing. On preemption
+    the arm is stopped.
+
+    Ports:
+        in episode (Episode): the episode (its xy_m is the moved-to point).
+        in alternatives (ndarray (k, 2)): base-frame xy of the further points, best first.
+        in f_max_n (float): contact threshold on |Fz|, N.
+        out inserted (bool): a press went in.
+        out depth_m (float): the depth of the last press below the surface, m.
+
+    Setup: cell=Cell, runtime=Runtime.
+    """
+
+    INPUT_PORTS = {
+        "episode": port(Episode, "the episode record"),
+        "alternatives": port(np.ndarray, "(k, 2) base-frame xy of the further points, best first, m"),
+        "f_max_n": port(float, "contact threshold on |Fz|, N", default=10.0),
+    }
+    OUTPUT_PORTS = {
+        "inserted": port(bool, "the peg is in"),
+        "depth_m": port(float, "last press depth below the surface, m"),
+    }
+
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        super().__init__(name=name, **kwargs)
+        self.runtime: Runtime | None = None
+        self._episode: Episode | None = None
+        self._points: np.ndarray = np.zeros((0, 2))
+        self._args: tuple[Any, ...] = ()
+        self._pressing = 0  # which press the job is at (read by the tick for its message)
+
+    def setup(self, **kwargs: Any) -> None:
+        super().setup(**kwargs)
+        self.runtime = require_runtime(self, kwargs)
+
+    def prepare(self) -> None:
+        assert self.runtime is not None
+        ep: Episode = self.read("episode")
+        others = np.asarray(self.read("alternatives"), dtype=np.float64).reshape(-1, 2)
+        if len(others) == 0:
+            raise Declined("no alternatives to press")
+        spec = self.runtime.hole(ep.hole)
+        config = dataclasses.replace(self.runtime.probe, f_max_n=float(self.read("f_max_n")))
+        self._episode = ep
+        self._points = np.concatenate([ep.xy_m[None], others])
+        self._args = (ep.surface_z_m, config, spec.peg_radius_m, getattr(spec, "peg_vertices_m", None),
+                      str(getattr(spec, "material", "rigid")))
+
+    def run_job(self) -> tuple[int, ProbeResult | None, list[float]]:
+        """(index of the point that went in or -1, its probe, the depth of every press)."""
+        assert self.cell is not None
+        surface, config, radius, outline, material = self._args
+        depths: list[float] = []
+        for i, (x, y) in enumerate(self._points):
+            self._pressing = i + 1
+            result = multipose_probe(
+                self.cell.arm, self.cell.ft_sensor, (float(x), float(y)), surface, config, radius, outline,
+                poses=1, stop_when_inserted=True, material=material,
+            )
+            depths.append(float(result.depth_m))
+            if result.inserted:
+                return i, result, depths
+        return -1, None, depths
+
+    def running_message(self) -> str:
+        return f"upright press {self._pressing} of up to {len(self._points)}"
+
+    def on_error(self, error: Exception) -> None:
+        if self._episode is not None:
+            self._episode.errors.append(f"step {self._episode.steps}: {type(error).__name__}: {error}")
+
+    def on_result(self, result: tuple[int, ProbeResult | None, list[float]]) -> py_trees.common.Status:
+        ep = self._episode
+        assert ep is not None
+        hit, probe, depths = result
+        pressed = self._points[: len(depths)]
+        ep.presses_xy_m.extend(p.copy() for p in pressed)
+        self.write("depth_m", depths[-1])
+        if probe is None:
+            self.write("inserted", False)
+            self.feedback_message = f"{len(depths)} presses, none in"
+            return FAILURE
+        # As if the move had gone here and its probe had gone in.
+        point = self._points[hit]
+        ep.actions[-1] = ep.actions[-1] + (point - ep.xy_m)
+        ep.xy_m = point.copy()
+        ep.states.append(state_from_wrenches(probe.wrenches))
+        ep.probe_xy_m.append(point.copy())
+        ep.depths_m.append(float(probe.depth_m))
+        ep.inserted = True
+        self.write("inserted", True)
+        self.feedback_message = (
+            f"press {hit + 1} of {len(self._points)} went in (depth {probe.depth_m * 1e3:.2f} mm)"
+        )
         return SUCCESS

@@ -12,7 +12,10 @@
             Sequence move
               DynamicsPredict predict   score the model's last prediction
               PolicyStep      policy_step   a_t from the policy; the arm moves
-              Failure         next_step     go round again
+              PressAlternatives press      upright presses at the new point and the
+                                            policy's next-best ones (MPC): SUCCESS when
+                                            one goes in; FAILURE (go round again) when
+                                            none does or there are none
 
 In a tree file it is one node (`Insertion`, registered through the `pegskill.behaviours`
 entry point group): ``- Insertion: {name: first, hole: round-15, policy: mpc}``. Every key
@@ -97,8 +100,17 @@ def insertion_template() -> TreeDef:
                 model="{model}",
                 max_steps="{max_steps}",
                 action="{action}",
+                alternatives="{alternatives}",
             ),
-            _n("Failure", "next_step"),
+            _n(
+                "PressAlternatives",
+                "press",
+                episode="{episode}",
+                alternatives="{alternatives}",
+                f_max_n="{f_max_n}",
+                inserted="{inserted}",
+                depth_m="{depth_m}",
+            ),
         ],
     )
     step = _n(
@@ -162,7 +174,8 @@ def insertion_template() -> TreeDef:
         dict(PARAMS),
         param_types=dict(PARAM_TYPES),
         param_docs=dict(PARAM_DOCS),
-        doc="The paper's insertion: rough align, then up to max_steps of sample, check, predict, move.",
+        doc="The paper's insertion: rough align, then up to max_steps of sample, check, predict, move, "
+        "press.",
     )
 
 

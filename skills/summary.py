@@ -33,6 +33,7 @@ class EpisodeSummary:
         path_xy_m: the probe points, base frame.
         prediction_errors: the dynamics model's Err per scored step.
         errors: what failed during the episode (policy, devices), with the step.
+        presses_xy_m: the upright presses between probes (MPC's next-best points), base frame.
     """
 
     key: str
@@ -44,6 +45,7 @@ class EpisodeSummary:
     path_xy_m: list[list[float]]
     prediction_errors: list[float]
     errors: list[str] = field(default_factory=list)
+    presses_xy_m: list[list[float]] = field(default_factory=list)
 
 
 @dataclass
@@ -110,8 +112,10 @@ class RunSummary:
             )
             err = [e for e in ep.prediction_errors if math.isfinite(e)]
             perr = f", model Err {np.mean(err):.3f}" if err else ""
+            presses = f", {len(ep.presses_xy_m)} presses" if ep.presses_xy_m else ""
             out.append(
-                f"  {ep.key}: {ep.hole}, {ep.steps} probes, {'in' if ep.inserted else 'not in'}{off}{perr}"
+                f"  {ep.key}: {ep.hole}, {ep.steps} probes{presses}, {'in' if ep.inserted else 'not in'}"
+                f"{off}{perr}"
             )
             out.extend(f"    error at {e}" for e in ep.errors[:3])
         if self.peak_force_n is not None:
@@ -158,6 +162,7 @@ def episode_summary(key: str, ep: Episode, true_xy_m: tuple[float, float] | None
         path,
         [float(e) for e in ep.prediction_errors],
         list(ep.errors),
+        [list(map(float, p)) for p in ep.presses_xy_m],
     )
 
 
@@ -186,6 +191,9 @@ def plot_paths(path: str | Path, episodes: list[tuple[EpisodeSummary, Any]], tit
         pts = np.asarray(ep.path_xy_m, dtype=float).reshape(-1, 2) * 1e3
         if len(pts):
             ax.plot(pts[:, 0], pts[:, 1], "-o", color="#c0392b", ms=4, lw=1.2, label="probes")
+            pressed = np.asarray(ep.presses_xy_m, dtype=float).reshape(-1, 2) * 1e3
+            if len(pressed):
+                ax.plot(pressed[:, 0], pressed[:, 1], "x", color="#7f8c8d", ms=5, label="presses")
             ax.plot(pts[0, 0], pts[0, 1], "s", color="#2c3e50", ms=7, label="start")
             ax.plot(
                 pts[-1, 0],
@@ -200,7 +208,9 @@ def plot_paths(path: str | Path, episodes: list[tuple[EpisodeSummary, Any]], tit
         ax.set_aspect("equal")
         ax.set_xlabel("x (mm, base)")
         ax.set_ylabel("y (mm, base)")
-        ax.set_title(f"{ep.hole}: {ep.steps} probes, {'in' if ep.inserted else 'not in'}", fontsize=9)
+        presses = f", {len(ep.presses_xy_m)} presses" if ep.presses_xy_m else ""
+        verdict = "in" if ep.inserted else "not in"
+        ax.set_title(f"{ep.hole}: {ep.steps} probes{presses}, {verdict}", fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
     fig.suptitle(title, fontsize=10)

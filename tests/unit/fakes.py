@@ -283,11 +283,14 @@ class FakePolicy(Policy):
         target_offset_m: Sequence[float] = (0.0, 0.0),
         limits: MoveLimits | None = None,
         fail: bool = False,
+        alternatives: Sequence[Sequence[float]] = (),
     ) -> None:
         super().__init__(limits)
         self.target = np.asarray(target_offset_m, dtype=float)
         self.fail = fail
         self.resets: list[Any] = []
+        #: further points to press, as offsets from the episode start (like `target`)
+        self.others = np.asarray(alternatives, dtype=float).reshape(-1, 2)
 
     def reset(self, goal_state: np.ndarray | None, seed: int) -> None:
         self.resets.append((goal_state, seed))
@@ -297,3 +300,7 @@ class FakePolicy(Policy):
             raise RuntimeError("fake policy failed")
         done = actions.sum(axis=0) if len(actions) else np.zeros(2)
         return np.asarray(self.target - done, dtype=float)
+
+    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray) -> np.ndarray:
+        done = actions.sum(axis=0) if len(actions) else np.zeros(2)
+        return self.others - done

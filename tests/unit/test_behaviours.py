@@ -19,6 +19,7 @@ from behaviours.insertion import (
     HoleSite,
     MultiposeSample,
     PolicyStep,
+    PressAlternatives,
     StartEpisode,
     SuccessCheck,
     prediction_error,
@@ -77,7 +78,9 @@ def episode(xy: tuple[float, float] = (0.0, 0.0)) -> Episode:
 # ---------------------------------------------------------------- setup
 
 
-@pytest.mark.parametrize("cls", [MultiposeSample, DynamicsPredict, PolicyStep, MoveTo, KnownHoleAlign])
+@pytest.mark.parametrize(
+    "cls", [MultiposeSample, DynamicsPredict, PolicyStep, PressAlternatives, MoveTo, KnownHoleAlign]
+)
 def test_setup_without_runtime_raises_a_typed_error(cls: type) -> None:
     with pytest.raises(SetupError, match="runtime"):
         cls("n").setup(cell=fake_cell())
@@ -357,6 +360,90 @@ def test_policy_step_preempted_stops_the_arm() -> None:
     node.stop(INVALID)
     assert cell.arm.stop_calls >= 1 and time.monotonic() - t0 < 1.0  # type: ignore[attr-defined]
     assert ep.actions == []
+
+
+def test_policy_step_writes_the_policy_alternatives_in_the_base_frame() -> None:
+    cell = fake_cell()
+    ep = episode((0.01, 0.02))
+    ep.states = [np.zeros(30)]
+    put("/ep", ep)
+    pol = FakePolicy((0.001, 0.0), alternatives=[(0.0015, 0.0005), (0.0005, -0.0005)])
+    node = PolicyStep("step").wire(
+        "/", literals={"policy": "fake"}, episode="ep", action="action", alternatives="alts"
+    )
+    node.setup(cell=cell, runtime=runtime(pol))
+    tick_until_done(node)
+    assert node.status == S
+    np.testing.assert_allclose(BB.get("/alts"), [[0.0115, 0.0205], [0.0105, 0.0195]])
+    ep = episode()
+    ep.states = [np.zeros(30)]
+    put("/ep", ep)
+    plain = PolicyStep("plain").wire(
+        "/", literals={"policy": "fake"}, episode="ep", action="action", alternatives="none"
+    )
+    plain.setup(cell=cell, runtime=runtime(FakePolicy((0.001, 0.0))))
+    tick_until_done(plain)
+    assert BB.get("/none").shape == (0, 2)
+
+
+def press_node(cell: Any, alternatives: Any) -> PressAlternatives:
+    put("/alts", np.asarray(alternatives, dtype=float).reshape(-1, 2))
+    node = PressAlternatives("press").wire("/", episode="ep", alternatives="alts", inserted="inserted",
+                                           depth_m="depth")
+    node.setup(cell=cell, runtime=runtime())
+    return node
+
+
+def moved_episode() -> Episode:
+    """Probed at the start (0, 0), then moved by (1.5, 0) mm."""
+    ep = episode()
+    ep.states, ep.probe_xy_m, ep.depths_m = [np.zeros(30)], [np.zeros(2)], [0.0]
+    ep.actions = [np.array([0.0015, 0.0])]
+    ep.xy_m = np.array([0.0015, 0.0])
+    return ep
+
+
+def test_press_alternatives_stops_at_the_first_point_that_goes_in() -> None:
+    cell = fake_cell(hole_xy_m=(0.0005, 0.0008))
+    ep = moved_episode()
+    put("/ep", ep)
+    node = press_node(cell, [(0.0025, 0.0), (0.0005, 0.0008), (0.0, 0.0)])
+    statuses = tick_until_done(node)
+    assert statuses[0] == R and statuses[-1] == S and BB.get("/inserted")
+    assert "press 3 of 4 went in" in node.feedback_message
+    assert cell.ft_sensor.zero_calls == 3  # the moved-to point, the first alternative, the hit
+    # the episode reads as if the move had gone to the hit and its probe had gone in
+    np.testing.assert_allclose(ep.xy_m, [0.0005, 0.0008])
+    np.testing.assert_allclose(ep.actions[-1], [0.0005, 0.0008])
+    assert ep.inserted and ep.steps == 2 and len(ep.presses_xy_m) == 3
+    np.testing.assert_allclose(ep.probe_xy_m[-1], [0.0005, 0.0008])
+
+
+def test_press_alternatives_fails_when_none_goes_in_or_there_are_none() -> None:
+    cell = fake_cell(hole_xy_m=(0.004, 0.0))
+    ep = moved_episode()
+    put("/ep", ep)
+    node = press_node(cell, [(0.0003, 0.0003), (0.0, 0.0005)])
+    tick_until_done(node)
+    assert node.status == F and "3 presses, none in" in node.feedback_message and not BB.get("/inserted")
+    assert not ep.inserted and ep.steps == 1 and len(ep.presses_xy_m) == 3
+    np.testing.assert_allclose(ep.xy_m, [0.0015, 0.0])  # the next probe measures the moved-to point
+    empty = press_node(cell, np.zeros((0, 2)))
+    before = cell.ft_sensor.zero_calls
+    tick_until_done(empty)
+    assert empty.status == F and "no alternatives" in empty.feedback_message
+    assert cell.ft_sensor.zero_calls == before  # nothing pressed
+
+
+def test_press_alternatives_fails_on_a_device_error() -> None:
+    cell = fake_cell(hole_xy_m=(0.004, 0.0))
+    cell.arm.fail_next = DeviceError("protective stop")  # type: ignore[attr-defined]
+    ep = moved_episode()
+    put("/ep", ep)
+    node = press_node(cell, [(0.0003, 0.0003)])
+    tick_until_done(node)
+    assert node.status == F and "protective stop" in node.feedback_message
+    assert any("protective stop" in e for e in ep.errors) and not ep.inserted
 
 
 # ---------------------------------------------------------------- guards

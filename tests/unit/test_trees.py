@@ -121,6 +121,41 @@ def test_the_insertion_subtree_inserts_on_the_fakes() -> None:
     assert ep.prediction_errors  # the model scored the steps after the first
 
 
+class ShortWithAlternatives(TowardHole):
+    """Moves 40 % of the way to the hole and offers a point off it, then the hole itself."""
+
+    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray) -> np.ndarray:
+        to_hole = -np.asarray(self.arm.tcp_pose().position_m[:2])
+        return np.array([to_hole + [0.002, 0.0], to_hole])
+
+
+def test_the_insertion_subtree_presses_the_policy_alternatives_before_probing_again() -> None:
+    cell = fake_cell(hole_xy_m=(0.0, 0.0))
+    pol = ShortWithAlternatives(cell.arm)
+    rt = Runtime(
+        holes={"h": FakeHole("h")},
+        model_loader=lambda p: FakeModel(),  # type: ignore[dict-item]
+        default_model_path=Path("m.pt"),
+        policy_factory=lambda *a, **k: pol,
+        hole_sites={"h": ((0.0, 0.0), 0.0)},
+    )
+    root = insertion_subtree(name="ins", align="known", hole="h", policy="fake")
+    tree = py_trees.trees.BehaviourTree(root)
+    tree.setup(cell=cell, runtime=rt)
+    for _ in range(5000):
+        tree.tick()
+        if root.status in (py_trees.common.Status.SUCCESS, py_trees.common.Status.FAILURE):
+            break
+        time.sleep(0.001)
+    assert root.status == py_trees.common.Status.SUCCESS
+    ep = BB.get("/ins/episode")
+    # one multi-pose probe, then three presses: the moved-to point, the miss, the hole
+    assert ep.inserted and ep.steps == 2 and len(ep.actions) == 1 and len(ep.presses_xy_m) == 3
+    assert cell.ft_sensor.zero_calls == 5 + 3  # type: ignore[attr-defined]
+    np.testing.assert_allclose(ep.xy_m, [0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(ep.start_xy_m + ep.actions[0], ep.xy_m, atol=1e-12)
+
+
 # ---------------------------------------------------------------- keys, params, mocks
 
 
