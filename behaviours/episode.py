@@ -30,6 +30,8 @@ class Episode:
         probe_xy_m: the xy of each probe, base frame (the path the summary draws).
         depths_m: depth below the surface the upright probe reached, per probe.
         presses_xy_m: the xy of each upright press between probes (`PressAlternatives`).
+        pressed_in: the episode ended on such a press; its record (state, xy, depth) is
+            then the last entry of `states` and the others, as a probe that went in.
         inserted: the last probe went in.
         predictions: the dynamics model's prediction of each state from F_2 on.
         prediction_errors: the paper's Err between each prediction and the measured state.
@@ -46,6 +48,7 @@ class Episode:
     probe_xy_m: list[NDArray[np.float64]] = field(default_factory=list)
     depths_m: list[float] = field(default_factory=list)
     presses_xy_m: list[NDArray[np.float64]] = field(default_factory=list)
+    pressed_in: bool = False
     inserted: bool = False
     predictions: list[NDArray[np.float64]] = field(default_factory=list)
     prediction_errors: list[float] = field(default_factory=list)
@@ -59,7 +62,7 @@ class Episode:
 
     @property
     def steps(self) -> int:
-        """Probes made so far."""
+        """Probes made so far (with the press that went in, where one did)."""
         return len(self.states)
 
     def states_array(self) -> NDArray[np.float64]:

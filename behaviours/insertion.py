@@ -523,7 +523,7 @@ class PressAlternatives(PortBehaviour, JobBehaviour):
         return -1, None, depths
 
     def running_message(self) -> str:
-        return f"upright press {self._pressing} of up to {len(self._points)}"
+        return f"upright press {max(1, self._pressing)} of up to {len(self._points)}"
 
     def on_error(self, error: Exception) -> None:
         if self._episode is not None:
@@ -547,7 +547,7 @@ class PressAlternatives(PortBehaviour, JobBehaviour):
         ep.states.append(state_from_wrenches(probe.wrenches))
         ep.probe_xy_m.append(point.copy())
         ep.depths_m.append(float(probe.depth_m))
-        ep.inserted = True
+        ep.inserted = ep.pressed_in = True
         self.write("inserted", True)
         self.feedback_message = (
             f"press {hit + 1} of {len(self._points)} went in (depth {probe.depth_m * 1e3:.2f} mm)"

@@ -26,7 +26,7 @@ class EpisodeSummary:
     Attributes:
         key: its blackboard key (`/first/insertion/episode`).
         hole: the hole's name.
-        steps: probes made.
+        steps: probes made (a press that went in counts among the presses).
         inserted: the last probe went in.
         start_offset_m: distance of the start point from the true hole centre (sim only).
         final_offset_m: distance of the last probe point from the true hole centre (sim only).
@@ -100,8 +100,10 @@ class RunSummary:
         """The human summary, a few lines."""
         out = [f"result: {self.result}" + (f" ({self.message})" if self.message else "")]
         sim = f", simulated time {self.sim_time_s:.1f} s" if self.sim_time_s is not None else ""
+        total = sum(len(ep.presses_xy_m) for ep in self.episodes)
         out.append(
-            f"steps: {self.steps}{sim}, wall {self.wall_time_s:.1f} s, {self.ticks} ticks at "
+            f"{_count(self.steps, 'probe', 'probes')}, {_count(total, 'press', 'presses')}{sim}, "
+            f"wall {self.wall_time_s:.1f} s, {self.ticks} ticks at "
             f"{self.tick_rate_hz:.0f} Hz (tick {self.tick_ms_mean:.2f} ms mean, {self.tick_ms_max:.1f} max)"
         )
         for ep in self.episodes:
@@ -112,10 +114,10 @@ class RunSummary:
             )
             err = [e for e in ep.prediction_errors if math.isfinite(e)]
             perr = f", model Err {np.mean(err):.3f}" if err else ""
-            presses = f", {len(ep.presses_xy_m)} presses" if ep.presses_xy_m else ""
+            presses = f", {_count(len(ep.presses_xy_m), 'press', 'presses')}" if ep.presses_xy_m else ""
             out.append(
-                f"  {ep.key}: {ep.hole}, {ep.steps} probes{presses}, {'in' if ep.inserted else 'not in'}"
-                f"{off}{perr}"
+                f"  {ep.key}: {ep.hole}, {_count(ep.steps, 'probe', 'probes')}{presses}, "
+                f"{'in' if ep.inserted else 'not in'}{off}{perr}"
             )
             out.extend(f"    error at {e}" for e in ep.errors[:3])
         if self.peak_force_n is not None:
@@ -129,6 +131,10 @@ class RunSummary:
         if self.png:
             out.append(f"path plot: {self.png}")
         return out
+
+
+def _count(n: int, one: str, many: str) -> str:
+    return f"{n} {one if n == 1 else many}"
 
 
 def _clean(v: Any) -> Any:
@@ -155,7 +161,7 @@ def episode_summary(key: str, ep: Episode, true_xy_m: tuple[float, float] | None
     return EpisodeSummary(
         key,
         ep.hole,
-        ep.steps,
+        ep.steps - int(ep.pressed_in),
         ep.inserted,
         start,
         final,
@@ -208,9 +214,9 @@ def plot_paths(path: str | Path, episodes: list[tuple[EpisodeSummary, Any]], tit
         ax.set_aspect("equal")
         ax.set_xlabel("x (mm, base)")
         ax.set_ylabel("y (mm, base)")
-        presses = f", {len(ep.presses_xy_m)} presses" if ep.presses_xy_m else ""
+        presses = f", {_count(len(ep.presses_xy_m), 'press', 'presses')}" if ep.presses_xy_m else ""
         verdict = "in" if ep.inserted else "not in"
-        ax.set_title(f"{ep.hole}: {ep.steps} probes{presses}, {verdict}", fontsize=9)
+        ax.set_title(f"{ep.hole}: {_count(ep.steps, 'probe', 'probes')}{presses}, {verdict}", fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
     fig.suptitle(title, fontsize=10)

@@ -415,8 +415,12 @@ def test_press_alternatives_stops_at_the_first_point_that_goes_in() -> None:
     # the episode reads as if the move had gone to the hit and its probe had gone in
     np.testing.assert_allclose(ep.xy_m, [0.0005, 0.0008])
     np.testing.assert_allclose(ep.actions[-1], [0.0005, 0.0008])
-    assert ep.inserted and ep.steps == 2 and len(ep.presses_xy_m) == 3
+    assert ep.inserted and ep.pressed_in and ep.steps == 2 and len(ep.presses_xy_m) == 3
     np.testing.assert_allclose(ep.probe_xy_m[-1], [0.0005, 0.0008])
+    from skills.summary import episode_summary
+
+    summary = episode_summary("/ep", ep, (0.0005, 0.0008))
+    assert summary.steps == 1 and len(summary.presses_xy_m) == 3 and summary.final_offset_m < 1e-9
 
 
 def test_press_alternatives_fails_when_none_goes_in_or_there_are_none() -> None:
@@ -426,7 +430,7 @@ def test_press_alternatives_fails_when_none_goes_in_or_there_are_none() -> None:
     node = press_node(cell, [(0.0003, 0.0003), (0.0, 0.0005)])
     tick_until_done(node)
     assert node.status == F and "3 presses, none in" in node.feedback_message and not BB.get("/inserted")
-    assert not ep.inserted and ep.steps == 1 and len(ep.presses_xy_m) == 3
+    assert not ep.inserted and not ep.pressed_in and ep.steps == 1 and len(ep.presses_xy_m) == 3
     np.testing.assert_allclose(ep.xy_m, [0.0015, 0.0])  # the next probe measures the moved-to point
     empty = press_node(cell, np.zeros((0, 2)))
     before = cell.ft_sensor.zero_calls
