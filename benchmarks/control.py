@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from policies.data import GridDataset, analytic_grid_dataset  # noqa: E402
 from policies.dynamics import LSTMDynamics  # noqa: E402
 from policies.mpc import make_cem_policy  # noqa: E402
-from policies.rl import RLConfig, train_ensemble  # noqa: E402
+from policies.rl import RL_PRESSES, RLConfig, train_ensemble  # noqa: E402
 
 
 def percentiles(samples_s: list[float]) -> dict[str, float]:
@@ -84,7 +84,8 @@ def bench_mpc(model: LSTMDynamics, dataset: GridDataset, plans: int, seed: int,
 
 def bench_rl(model: LSTMDynamics, dataset: GridDataset, updates: int, seed: int,
              members: int = 3) -> dict[str, float]:
-    """Train `members` actors with the default config (or `updates`), then time `RLPolicy.act`."""
+    """Train `members` actors with the default config (or `updates`), then time `RLPolicy.act`
+    and, apart from it, `RLPolicy.alternatives` (the search of its imagined paths)."""
     cfg = RLConfig() if updates <= 0 else RLConfig(updates=updates)
     res = train_ensemble([model] * members, dataset, cfg, seed=seed)
     policy = res.policy
@@ -96,6 +97,17 @@ def bench_rl(model: LSTMDynamics, dataset: GridDataset, updates: int, seed: int,
         policy.act(s, np.zeros((0, 2)))
         times.append(time.perf_counter() - t0)
     act = {f"act_{k}": v for k, v in percentiles(times).items()}
+    policy.model, policy.presses = model, RL_PRESSES
+    search = []
+    for _ in range(200):
+        idx = rng.integers(len(dataset), size=2)
+        s = dataset.states[idx]
+        done = np.array([[0.0007, 0.0]])
+        a = policy.act(s, done)
+        t0 = time.perf_counter()
+        policy.alternatives(s, done, a)
+        search.append(time.perf_counter() - t0)
+    act.update({f"search_{k}": v for k, v in percentiles(search).items()})
     return {
         "train_s": res.wall_s,
         "members": members,
@@ -162,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
             "<= 180 s",
         ),
         ("RL action", f"{r['act_median_ms']:.3f} ms median", f"{r['act_p99_ms']:.3f} ms p99", "<= 1 ms"),
+        (f"RL press search / step ({RL_PRESSES} points)", f"{r['search_median_ms']:.2f} ms median",
+         f"{r['search_p99_ms']:.2f} ms p99", "(after a missed press)"),
     ]
     print(f"{'benchmark':44s} {'result':22s} {'':22s} target   (threads={args.threads})")
     for row in rows:
