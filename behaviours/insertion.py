@@ -416,7 +416,7 @@ class PolicyStep(PortBehaviour, JobBehaviour):
             policy.reset(self.runtime.goal_state(ep.hole), self.runtime.seed)
         states, actions = ep.states_array(), ep.actions_array()
         action = np.asarray(policy.act(states, actions), dtype=np.float64).reshape(2)
-        others = np.asarray(policy.alternatives(states, actions, action), dtype=np.float64).reshape(-1, 2)
+        others = np.asarray(policy.press_points(states, actions, action), dtype=np.float64).reshape(-1, 2)
         others = ep.xy_m + others
         target_xy = ep.xy_m + action
         z = ep.surface_z_m + float(cfg["clearance_m"])
@@ -450,7 +450,7 @@ class PolicyStep(PortBehaviour, JobBehaviour):
 class PressAlternatives(PortBehaviour, JobBehaviour):
     """Press the point the last move reached, then the policy's next-best points, upright.
 
-    A press is one upright guarded descent (about 0.4 s of robot time, a multi-pose probe
+    A press is one upright guarded descent (about 0.45 s of robot time, a multi-pose probe
     about 6 s), so where the policy ranks more points than the one it moved to (MPC:
     `Policy.alternatives`), they are tried before the next state is measured. It stops at
     the first that goes in and leaves the peg there; the episode then reads as if the move

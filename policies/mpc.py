@@ -130,7 +130,7 @@ class MPCConfig:
             turns it off.
         presses: when the upright press after a move misses, how many more points to
             press (upright, no state) before the next multi-pose probe: the next-cheapest
-            moves by the same cost (`CEMPolicy.alternatives`). A press costs about 0.4 s
+            moves by the same cost (`CEMPolicy.alternatives`). A press costs about 0.45 s
             of robot time, a probe about 6 s; the first move lands within 0.5-1.5 mm of the
             hole when it misses, where the model's cost still ranks the points. 0: the
             paper's planner, one move per probe. Table I, seed 0, 100 trials per hole

@@ -86,7 +86,8 @@ class Policy(abc.ABC):
 
         The episode presses them, best first, before it measures the next state (a press
         costs a fraction of a multi-pose probe). They are moves from the same position as
-        `action` (the latest state's), within the limits; the default has none.
+        `action` (the latest state's); `press_points` drops any the limits forbid. The
+        default has none.
 
         Args:
             states, actions: as for `act`.
@@ -96,3 +97,20 @@ class Policy(abc.ABC):
             (k, 2) moves in metres, k >= 0.
         """
         return np.zeros((0, 2))
+
+    def press_points(
+        self, states: NDArray[np.float64], actions: NDArray[np.float64], action: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """`alternatives` within the limits: the moves past the step limit, out of the
+        workspace disc or not finite are dropped (clipping would stack them on the border;
+        the 1e-6 slack lets float32 points on a limit through).
+
+        What the episode and `PressAlternatives` press; override `alternatives`, not this.
+        """
+        moves = np.asarray(self.alternatives(states, actions, action), dtype=np.float64).reshape(-1, 2)
+        done = np.asarray(actions, dtype=np.float64).reshape(-1, 2)
+        offset = done.sum(axis=0) if len(done) else np.zeros(2)
+        ok = (np.all(np.isfinite(moves), axis=1)
+              & (np.linalg.norm(moves, axis=1) <= self.limits.step_limit_m * (1 + 1e-6))
+              & (np.linalg.norm(offset + moves, axis=1) <= self.limits.workspace_radius_m * (1 + 1e-6)))
+        return moves[ok]

@@ -6,7 +6,7 @@ policies that need no state, such as the spiral), stop when the upright probe we
 else ask the policy for the next move. The success check is the upright press alone, made
 before the other four poses, so a probe that finds the peg in costs one press, not five.
 A policy with alternatives (MPC's next-best points, `Policy.alternatives`) gets its move's
-point and then those pressed upright, about 0.4 s each, before the next probe. It records
+point and then those pressed upright, about 0.45 s each, before the next probe. It records
 the positions, states, moves and the simulated robot time (the sim's clock advances with
 every motion at the probe's speeds).
 """
@@ -222,7 +222,7 @@ def run_episode(
             w0 = time.monotonic()
             history = np.array(actions).reshape(-1, 2)
             a = policy.act(np.array(states), history)
-            alternatives = policy.alternatives(np.array(states), history, a)
+            alternatives = policy.press_points(np.array(states), history, a)
             policy_s += time.monotonic() - w0
             actions.append(np.asarray(a, dtype=np.float64))
             base, pos = pos, pos + a

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from servers.base import wait_until
 from servers.rig import HOLE_XY, SURFACE_Z, make_arm
 from servers.ur_emulator import _MOVEL, URControllerEmulator
 
@@ -29,7 +30,11 @@ def test_multipose_probe_on_and_off_the_hole(
     on = multipose_probe(arm, ft, HOLE_XY, SURFACE_Z, CONFIG, PEG_RADIUS)
     assert on.inserted and on.depth_m > CONFIG.insert_depth_m
     assert not ur_emu.rejected
-    assert not ur_emu.is_moving()
+    # move_linear returns within 0.2 mm of the goal at under 1 mm/s, so the emulator may
+    # still be ending the last retreat's deceleration; what must not happen is a descent's
+    # speedl left running (it would run on for seconds). Under a loaded machine that tail lasted
+    # past an immediate check once.
+    assert wait_until(lambda: not ur_emu.is_moving(), timeout_s=1.0)
 
 
 def test_the_probes_tilts_are_sent_with_the_v_of_its_rotation_speed(

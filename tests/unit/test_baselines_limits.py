@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from fakes_control import LinearFieldDynamics, grid_dataset
 
-from policies.policy import MoveLimits
+from policies.policy import MoveLimits, Policy
 from policies.registry import POLICY_NAMES, PolicyError, make_policy
 
 LIMITS = MoveLimits(step_limit_m=0.0008, workspace_radius_m=0.0015)
@@ -26,12 +26,37 @@ def test_every_policy_respects_step_limit_and_workspace(name: str) -> None:
         pos = np.zeros(2)
         states, actions = [model.state_at(start)], []
         for _ in range(12):
-            a = policy.act(np.array(states), np.array(actions).reshape(-1, 2))
+            history = np.array(actions).reshape(-1, 2)
+            a = policy.act(np.array(states), history)
             assert np.linalg.norm(a) <= LIMITS.step_limit_m + 1e-12
+            # and every point it offers for a press
+            presses = policy.press_points(np.array(states), history, a)
+            assert np.all(np.linalg.norm(presses, axis=1) <= LIMITS.step_limit_m * (1 + 1e-9))
+            assert np.all(np.linalg.norm(pos + presses, axis=1) <= LIMITS.workspace_radius_m * (1 + 1e-9))
             actions.append(a)
             pos = pos + a
             assert np.linalg.norm(pos) <= LIMITS.workspace_radius_m + 1e-12
             states.append(model.state_at(start + pos))
+
+
+class _Offers(Policy):
+    """Stays put and offers fixed points for presses, some outside the limits."""
+
+    def reset(self, goal_state: np.ndarray | None, seed: int) -> None:
+        pass
+
+    def propose(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return np.zeros(2)
+
+    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray) -> np.ndarray:
+        return np.array([[0.0005, 0.0], [0.0009, 0.0], [0.0, -0.0007], [np.nan, 0.0], [0.0, 0.0006]])
+
+
+def test_press_points_drop_what_the_limits_forbid() -> None:
+    policy = _Offers(LIMITS)
+    # 1 mm moved along +y: (0, 0.0006) more would leave the 1.5 mm disc, (0.0009, 0) is a step too long
+    kept = policy.press_points(np.zeros((2, 30)), np.array([[0.0, 0.001]]), np.zeros(2))
+    np.testing.assert_allclose(kept, [[0.0005, 0.0], [0.0, -0.0007]])
 
 
 def test_registry_errors_are_one_line() -> None:
