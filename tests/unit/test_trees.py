@@ -97,14 +97,13 @@ class TowardHole(FakePolicy):
         return -np.asarray(self.arm.tcp_pose().position_m[:2]) * 0.4
 
 
-def test_the_insertion_subtree_inserts_on_the_fakes() -> None:
-    cell = fake_cell(hole_xy_m=(0.0, 0.0))
-    pol = TowardHole(cell.arm)
+def tick_insertion_on_the_fakes(cell: Any, policy: FakePolicy) -> py_trees.common.Status:
+    """The `Insertion` subtree (known-site alignment) ticked to the end on a fake cell."""
     rt = Runtime(
         holes={"h": FakeHole("h")},
         model_loader=lambda p: FakeModel(),  # type: ignore[dict-item]
         default_model_path=Path("m.pt"),
-        policy_factory=lambda *a, **k: pol,
+        policy_factory=lambda *a, **k: policy,
         hole_sites={"h": ((0.0, 0.0), 0.0)},
     )
     root = insertion_subtree(name="ins", align="known", hole="h", policy="fake")
@@ -115,10 +114,16 @@ def test_the_insertion_subtree_inserts_on_the_fakes() -> None:
         if root.status in (py_trees.common.Status.SUCCESS, py_trees.common.Status.FAILURE):
             break
         time.sleep(0.001)
-    assert root.status == py_trees.common.Status.SUCCESS
+    return root.status
+
+
+def test_the_insertion_subtree_inserts_on_the_fakes() -> None:
+    cell = fake_cell(hole_xy_m=(0.0, 0.0))
+    assert tick_insertion_on_the_fakes(cell, TowardHole(cell.arm)) == py_trees.common.Status.SUCCESS
     ep = BB.get("/ins/episode")
     assert ep.inserted and ep.steps >= 2 and len(ep.actions) == ep.steps - 1
     assert ep.prediction_errors  # the model scored the steps after the first
+    assert not ep.presses_xy_m  # a policy without alternatives: nothing pressed between probes
 
 
 class ShortWithAlternatives(TowardHole):
@@ -131,23 +136,8 @@ class ShortWithAlternatives(TowardHole):
 
 def test_the_insertion_subtree_presses_the_policy_alternatives_before_probing_again() -> None:
     cell = fake_cell(hole_xy_m=(0.0, 0.0))
-    pol = ShortWithAlternatives(cell.arm)
-    rt = Runtime(
-        holes={"h": FakeHole("h")},
-        model_loader=lambda p: FakeModel(),  # type: ignore[dict-item]
-        default_model_path=Path("m.pt"),
-        policy_factory=lambda *a, **k: pol,
-        hole_sites={"h": ((0.0, 0.0), 0.0)},
-    )
-    root = insertion_subtree(name="ins", align="known", hole="h", policy="fake")
-    tree = py_trees.trees.BehaviourTree(root)
-    tree.setup(cell=cell, runtime=rt)
-    for _ in range(5000):
-        tree.tick()
-        if root.status in (py_trees.common.Status.SUCCESS, py_trees.common.Status.FAILURE):
-            break
-        time.sleep(0.001)
-    assert root.status == py_trees.common.Status.SUCCESS
+    status = tick_insertion_on_the_fakes(cell, ShortWithAlternatives(cell.arm))
+    assert status == py_trees.common.Status.SUCCESS
     ep = BB.get("/ins/episode")
     # one multi-pose probe, then three presses: the moved-to point, the miss, the hole
     assert ep.inserted and ep.steps == 2 and len(ep.actions) == 1 and len(ep.presses_xy_m) == 3
