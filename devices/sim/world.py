@@ -36,9 +36,10 @@ their tick thread while a worker moves the arm.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
-import shutil
+import os
 import tempfile
 import threading
 from collections.abc import Callable, Sequence
@@ -219,6 +220,28 @@ def write_convex_obj(path: Path, pieces: Sequence[Polygon], z0: float, z1: float
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
+#: Numbers every mesh file this process writes: pybullet caches a loaded OBJ by its path, so
+#: no two loads in one process may share one, even after the first file is gone.
+_MESH_SERIAL = itertools.count()
+
+
+def load_convex_mesh(client: int, pieces: Sequence[Polygon], z0: float, z1: float, scale: float,
+                     flags: int) -> int:
+    """A collision shape of extruded convex pieces, via an OBJ file deleted once loaded.
+
+    The file lives only for the `createCollisionShape` call, so a process that never closes
+    its world (a pool worker ends by `os._exit`, skipping any cleanup) leaves nothing in the
+    temp folder.
+    """
+    fd, name = tempfile.mkstemp(prefix=f"pegskill-{os.getpid()}-{next(_MESH_SERIAL)}-", suffix=".obj")
+    os.close(fd)
+    try:
+        write_convex_obj(Path(name), pieces, z0, z1, scale)
+        return int(p.createCollisionShape(p.GEOM_MESH, fileName=name, flags=flags, physicsClientId=client))
+    finally:
+        os.unlink(name)
+
+
 class SimWorld:
     """The pybullet world of the simulated cell (the `SimCell` of the team contracts).
 
@@ -264,8 +287,6 @@ class SimWorld:
         self._tray_body: int | None = None
         self._peg_com_m = np.zeros(3)
         self._closed = False
-        self._tmpdir = Path(tempfile.mkdtemp(prefix="pegskill-sim-"))
-        self._obj_count = 0
         o = self.options
         # pybullet's GEOM_INITIALIZE_SAT_FEATURES (= URDF_INITIALIZE_SAT_FEATURES): polyhedral
         # features so that enableSAT clips whole faces into full, order-independent manifolds.
@@ -318,11 +339,8 @@ class SimWorld:
             (ox + c * x - s_ * y, oy + s_ * x + c * y) for x, y in local_centres
         ]
         thickness = max(s.thickness_m for s in self.hole_specs)
-        obj = self._tmpdir / "board.obj"
-        write_convex_obj(obj, pieces, -thickness, 0.0, SCALE)
         with self.lock:
-            shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(obj), flags=self._shape_flags,
-                                           physicsClientId=self.client)
+            shape = load_convex_mesh(self.client, pieces, -thickness, 0.0, SCALE, self._shape_flags)
             quat = p.getQuaternionFromEuler([0, 0, self.board_yaw_rad])
             self._board_rest = [ox * SCALE, oy * SCALE, oz * SCALE]
             self._board_quat = list(quat)
@@ -352,13 +370,9 @@ class SimWorld:
         o = self.options
         parts = convex_decomposition(spec.peg_tcp_outline)
         self._peg_com_m = self.peg_com_local_m(spec)
-        self._obj_count += 1
-        obj = self._tmpdir / f"peg{self._obj_count}.obj"
-        write_convex_obj(obj, parts, -o.peg_length_m, 0.0, SCALE)
         with self.lock:
             # From an OBJ file even for one part: pybullet gives SAT features only to file meshes.
-            shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(obj), flags=self._shape_flags,
-                                           physicsClientId=self.client)
+            shape = load_convex_mesh(self.client, parts, -o.peg_length_m, 0.0, SCALE, self._shape_flags)
             body = p.createMultiBody(
                 o.peg_mass_kg, shape, basePosition=[v * SCALE for v in position_m], baseOrientation=quat,
                 baseInertialFramePosition=list(self._peg_com_m * SCALE), physicsClientId=self.client,
@@ -931,7 +945,6 @@ class SimWorld:
                     p.disconnect(physicsClientId=self.client)
                 except p.error:  # already gone
                     pass
-                shutil.rmtree(self._tmpdir, ignore_errors=True)
 
     def __enter__(self) -> SimWorld:
         return self

@@ -11,8 +11,12 @@ report gives the grid-wide numbers).
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,6 +29,7 @@ from devices.sim import SimulatedCell, open_sim_cell
 from devices.sim.ft import SensorModel
 from devices.sim.holes import HoleSpec, get_hole
 
+ROOT = Path(__file__).resolve().parents[2]
 FORCE_TOL_N = 1.0
 TORQUE_TOL_NM = 0.25
 
@@ -251,6 +256,23 @@ def test_two_holes_on_one_board() -> None:
     finally:
         cell.close()
     assert r.inserted
+
+
+def test_a_world_leaves_no_files_even_when_never_closed(tmp_path) -> None:
+    # A pool worker ends by os._exit: no close, no atexit. Its meshes must not outlive it.
+    script = (
+        "import os\n"
+        "from devices.sim import open_sim_cell\n"
+        "from devices.sim.holes import get_hole\n"
+        "cell = open_sim_cell([get_hole('square-20'), get_hole('round-15')])\n"
+        "cell.world.attach_peg(get_hole('round-15'))\n"
+        "os._exit(0)\n"
+    )
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    done = subprocess.run([sys.executable, "-c", script], env=env, cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_board_placement_options() -> None:
