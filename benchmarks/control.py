@@ -19,6 +19,7 @@ import json
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from policies.data import GridDataset, analytic_grid_dataset  # noqa: E402
 from policies.dynamics import LSTMDynamics  # noqa: E402
 from policies.mpc import make_cem_policy  # noqa: E402
-from policies.rl import RL_PRESSES, RLConfig, train_ensemble  # noqa: E402
+from policies.rl import RL_PRESSES, SIGMA_RULES, RewardConfig, RLConfig, train_ensemble  # noqa: E402
+from skills.adaptation import RL_SIGMA_RULE  # noqa: E402
 
 
 def percentiles(samples_s: list[float]) -> dict[str, float]:
@@ -83,10 +85,13 @@ def bench_mpc(model: LSTMDynamics, dataset: GridDataset, plans: int, seed: int,
 
 
 def bench_rl(model: LSTMDynamics, dataset: GridDataset, updates: int, seed: int,
-             members: int = 3) -> dict[str, float]:
-    """Train `members` actors with the default config (or `updates`), then time `RLPolicy.act`
-    and, apart from it, `RLPolicy.alternatives` (the search of its imagined paths)."""
-    cfg = RLConfig() if updates <= 0 else RLConfig(updates=updates)
+             members: int = 3, sigma_rule: str = "model") -> dict[str, Any]:
+    """Train `members` actors with the default config (or `updates`) and the reward's
+    `sigma_rule`, then time `RLPolicy.act` and, apart from it, `RLPolicy.alternatives`
+    (the search of its imagined paths)."""
+    cfg = RLConfig(reward=RewardConfig(sigma_rule=sigma_rule))
+    if updates > 0:
+        cfg = replace(cfg, updates=updates)
     res = train_ensemble([model] * members, dataset, cfg, seed=seed)
     policy = res.policy
     rng = np.random.default_rng(seed)
@@ -113,6 +118,7 @@ def bench_rl(model: LSTMDynamics, dataset: GridDataset, updates: int, seed: int,
         "members": members,
         "updates": cfg.updates,
         "batch": cfg.batch,
+        "sigma_rule": sigma_rule,
         "imagined_success": float(np.mean(res.policy.meta["final_imagined_success"])),
         **act,
     }
@@ -126,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plans", type=int, default=300, help="MPC plans to time")
     p.add_argument("--rl-updates", type=int, default=0, help="A2C updates (0: the default config)")
     p.add_argument("--rl-members", type=int, default=3, help="RL actors (models) to train")
+    p.add_argument("--sigma-rule", choices=SIGMA_RULES, default=RL_SIGMA_RULE["disc"],
+                   help="the RL reward's sigma rule (default: the evaluation's, in disc models)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -144,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         "mpc_plan": bench_mpc(model, dataset, args.plans, args.seed),
         "mpc_plan_paper_h6": bench_mpc(model, dataset, max(50, args.plans // 4), args.seed, horizon=6,
                                        rollout="recurrent", num_iterations=5),
-        "rl": bench_rl(model, dataset, args.rl_updates, args.seed, args.rl_members),
+        "rl": bench_rl(model, dataset, args.rl_updates, args.seed, args.rl_members, args.sigma_rule),
         "threads": args.threads,
         "model": str(args.model) if args.model else "LSTMDynamics(init)",
         "machine": platform.processor() or platform.machine(),

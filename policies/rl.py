@@ -52,9 +52,9 @@ log = logging.getLogger(__name__)
 #: (E = +x, N = +y). Diagonals are one grid step along both axes, so every move lands on a
 #: grid neighbour when the episode starts on the grid.
 DIRECTION_NAMES = ("E", "S", "W", "N", "NE", "SW", "SE", "NW")
-#: Default `RLPolicy.presses` where the policy has its model (`policies.registry`). Table I,
-#: seed 0, 100 trials per hole (round / square / triangle / ellipse / hexagon / x-15), robot
-#: time per success: 8.8 / 8.2 / 9.9 / 9.6 / 8.8 / 9.2 s with 16, 8.8 / 9.7 / 11.3 / 10.9 /
+#: Default `RLPolicy.presses` where the policy has its model (`policies.registry`). Chosen in
+#: session 8 with RL in `grid` models (Table I, seed 0, 100 trials per hole, round / square /
+#: triangle / ellipse / hexagon / x-15), robot time per success: 8.8 / 8.2 / 9.9 / 9.6 / 8.8 / 9.2 s with 16, 8.8 / 9.7 / 11.3 / 10.9 /
 #: 9.3 / 9.9 s with 8, 21.9 / 16.8 / 18.0 / 20.8 / 22.2 / 21.1 s with none (the paper's: 2.6-3.4
 #: probes per success); success 1.00 on all six with 16 at seeds 0 and 1 (without: down to
 #: 0.98 and 0.93). 24 presses: triangle-15 9.6 / 9.4 s at seeds 0 / 1 against 9.9 / 9.3. The

@@ -117,11 +117,25 @@ def spread_indices(k: int, grid: int = DEFAULT_GRID, seed: int = 0, radius: floa
 
 #: Where `AdaptConfig.placement` may put the points.
 PLACEMENTS = ("disc", "grid")
-#: The placement each model-based controller is adapted with: RL on a `disc` model
-#: succeeded 0.60 / 0.57 on round-15 / ellipse-15 (100 trials; 0.99 / 0.95 on `grid`): its
-#: dataset-rule goal radius shrinks with the 1 mm neighbours of the centre, so imagined
-#: episodes rarely reach the goal (0.27 of them after training on round-15).
-POLICY_PLACEMENT: dict[str, str] = {"mpc": "disc", "nn": "disc", "rl": "grid"}
+#: The placement each model-based controller is adapted with, pressing its next-best points
+#: after each move (`Policy.alternatives`, the default). RL in `disc` models, with the
+#: model-calibrated reward sigma there (`RL_SIGMA_RULE`), against `grid` with the dataset
+#: rule (session 9, 100 trials per hole, robot s per success, round / square / triangle /
+#: ellipse / hexagon / x-15): seed 0 8.0 / 7.7 / 9.2 / 9.4 / 10.0 / 7.3 against 8.8 / 8.2 /
+#: 9.9 / 9.6 / 8.8 / 9.2, seed 1 7.8 / 7.7 / 8.7 / 8.7 / 9.9 / 7.5 against 7.9 / 8.1 / 9.3 /
+#: 9.6 / 9.3 / 9.2, seed 2 7.8 / 7.4 / 9.2 / 8.8 / 10.9 / 7.8 against 7.8 / 8.4 / 10.1 / 9.5
+#: / 9.2 / 14.4; success 1.00 but hexagon-15 at seed 2 (0.99). `disc` with the dataset rule
+#: was as fast (8.0-10.3 s) but its actors learned no goal on ellipse-15 and hexagon-15
+#: (imagined success 0.00-0.02): the presses alone found the hole.
+POLICY_PLACEMENT: dict[str, str] = {"mpc": "disc", "nn": "disc", "rl": "disc"}
+#: Where it differs, the placement with one move per probe (no presses: the paper's
+#: controllers). RL on a `disc` model then succeeded 0.60 / 0.57 on round-15 / ellipse-15
+#: (100 trials; 0.99 / 0.95 on `grid`): its dataset-rule goal radius shrinks with the 1 mm
+#: neighbours of the centre, so imagined episodes rarely reach the goal (0.27 of them after
+#: training on round-15); with the model-calibrated sigma 0.79 on round-15.
+ONE_MOVE_PLACEMENT: dict[str, str] = {"rl": "grid"}
+#: The RL reward's `sigma_rule` (`policies.rl.RewardConfig`) in models of each placement.
+RL_SIGMA_RULE: dict[str, str] = {"disc": "model", "grid": "dataset"}
 #: How many models each controller is trained in (`adapted_member_paths`): all of them are
 #: fine-tuned on the same K points, with different training seeds. The RL policy is one
 #: actor per model (`policies.rl.train_ensemble`). Where the real success of an RL policy
@@ -138,8 +152,14 @@ POLICY_MEMBERS: dict[str, int] = {"rl": 3}
 MEMBER_SEED_STRIDE = 1000
 
 
-def placement_for(policy: str) -> str:
-    """The placement policy `policy` is adapted with (`disc` for any other name)."""
+def placement_for(policy: str, presses: bool = True) -> str:
+    """The placement `policy` is adapted with (`disc` for any other name).
+
+    `presses`: whether the controller presses its next-best points after each move; without
+    (the paper's one move per probe) `ONE_MOVE_PLACEMENT` applies.
+    """
+    if not presses and policy in ONE_MOVE_PLACEMENT:
+        return ONE_MOVE_PLACEMENT[policy]
     return POLICY_PLACEMENT.get(policy, "disc")
 
 
@@ -177,7 +197,8 @@ class AdaptConfig:
             short on round-15 (dense argmin of the model's cost, 30 starts; `disc`: 0.41 mm)
             and Table I's MPC took 1.23-2.11 moves per success with `disc` against
             1.65-2.60 (same recipe; 1.17-1.84 with the disc recipe of `ADAPT_RECIPES`).
-            The RL policy learns better inside a `grid` model (`POLICY_PLACEMENT`).
+            RL with one move per probe learns better inside a `grid` model
+            (`ONE_MOVE_PLACEMENT`).
         disc_radius_m: the disc of the `disc` placement (2.5 mm: the 2 +/- 0.5 mm start).
         grid: N of the N x N grid the points are taken from.
         range_m: the grid's half-range.

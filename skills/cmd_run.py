@@ -272,7 +272,7 @@ def attach_models(prep: Prepared, args: argparse.Namespace) -> None:
 
 def _rl_policy_file(hole: HoleSpec, args: argparse.Namespace, placement: str) -> Path:
     """The hole's RL policy as `pegskill evaluate` trains it: one actor per member model (cached)."""
-    from skills.adaptation import POLICY_MEMBERS, adapted_member_paths
+    from skills.adaptation import POLICY_MEMBERS, RL_SIGMA_RULE, adapted_member_paths
     from skills.evaluate import rl_policy_path
 
     members = POLICY_MEMBERS["rl"]
@@ -280,7 +280,8 @@ def _rl_policy_file(hole: HoleSpec, args: argparse.Namespace, placement: str) ->
         print(f"training the RL policy in {members} models of {hole.name} (cached)...", file=sys.stderr)
     paths = adapted_member_paths(hole, points=args.points, seed=args.seed, progress=not args.quiet,
                                  placement=placement, members=members)
-    return rl_policy_path(paths, paths[0].with_suffix(".npz"), args.seed, None, progress=not args.quiet)
+    return rl_policy_path(paths, paths[0].with_suffix(".npz"), args.seed, None, progress=not args.quiet,
+                          sigma_rule=RL_SIGMA_RULE[placement])
 
 
 def open_run_cell(prep: Prepared, args: argparse.Namespace) -> Cell:

@@ -13,6 +13,7 @@ from devices.errors import ConfigError
 from policies.checkpoint import checkpoint_provenance, load_checkpoint
 from policies.data import GridDataset
 from policies.rl import SIGMA_RULES, RewardConfig, RLConfig, train_ensemble
+from skills.adaptation import RL_SIGMA_RULE
 
 DEFAULTS = RLConfig()
 
@@ -36,8 +37,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--updates", type=int, default=DEFAULTS.updates, help="A2C updates")
     p.add_argument("--batch", type=int, default=DEFAULTS.batch, help="imagined episodes per update")
     p.add_argument("--unit-mm", type=float, default=DEFAULTS.unit_m * 1e3, help="move unit (mm)")
-    p.add_argument("--sigma-rule", choices=SIGMA_RULES, default=DEFAULTS.reward.sigma_rule,
-                   help="how the reward's goal radius is set (see policies.rl.RewardConfig)")
+    p.add_argument("--sigma-rule", choices=SIGMA_RULES, default=RL_SIGMA_RULE["disc"],
+                   help="how the reward's goal radius is set (see policies.rl.RewardConfig); default "
+                        f"{RL_SIGMA_RULE['disc']!r}, as `pegskill evaluate` trains in models adapted on the "
+                        f"start disc (`pegskill adapt`'s default); {RL_SIGMA_RULE['grid']!r} for models "
+                        "adapted with --placement grid")
     p.add_argument("--obs-noise", type=float, default=DEFAULTS.obs_noise, metavar="STD",
                    help="noise on the states the policy reads in training, as a multiple of the "
                    "hole's state spread (see policies.rl.RLConfig; 0: off)")

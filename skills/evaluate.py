@@ -229,14 +229,24 @@ class EvalConfig:
         if self.rl_presses is not None and self.rl_presses < 0:
             raise ValueError(f"rl_presses must be >= 0, got {self.rl_presses}")
 
+    def presses(self, policy: str) -> int:
+        """How many next-best points `policy` presses after a move (0: one move per probe)."""
+        if policy == "mpc":
+            from policies.mpc import MPCConfig
+
+            return int(dict(self.mpc_options).get("presses", MPCConfig().presses))
+        if policy == "rl":
+            from policies.rl import RL_PRESSES
+
+            return RL_PRESSES if self.rl_presses is None else self.rl_presses
+        return 0
+
     def options_for(self, policy: str) -> tuple[tuple[str, Any], ...]:
         """The `make_policy` options of `policy`'s trials."""
         if policy == "mpc":
             return self.mpc_options
         if policy == "rl":
-            from policies.rl import RL_PRESSES
-
-            return (("presses", RL_PRESSES if self.rl_presses is None else self.rl_presses),)
+            return (("presses", self.presses("rl")),)
         return ()
 
 
@@ -252,12 +262,18 @@ def _episode_for(policy: str, cfg: EvalConfig) -> EpisodeConfig:
 
 
 def rl_policy_path(model_paths: Sequence[Path], dataset_path: Path, seed: int, updates: int | None,
-                   progress: bool = False) -> Path:
-    """Train (once; cached next to the first model) the RL policy: one actor per model."""
-    from policies.checkpoint import load_checkpoint
-    from policies.rl import RLConfig, train_ensemble
+                   progress: bool = False, sigma_rule: str = "dataset") -> Path:
+    """Train (once; cached next to the first model) the RL policy: one actor per model.
 
-    cfg = RLConfig() if updates is None else RLConfig(updates=updates)
+    `sigma_rule`: the reward's (`policies.rl.RewardConfig`; by the models' placement:
+    `skills.adaptation.RL_SIGMA_RULE`).
+    """
+    from policies.checkpoint import load_checkpoint
+    from policies.rl import RewardConfig, RLConfig, train_ensemble
+
+    cfg = RLConfig(reward=RewardConfig(sigma_rule=sigma_rule))
+    if updates is not None:
+        cfg = replace(cfg, updates=updates)
     first = Path(model_paths[0])
     names = [Path(m).name for m in model_paths]
     key = hashlib.sha256(json.dumps([asdict(cfg), names], sort_keys=True).encode()).hexdigest()[:10]
@@ -305,7 +321,7 @@ def evaluate(
                     from skills.adaptation import POLICY_MEMBERS, adapted_member_paths, placement_for
 
                     # Each controller gets the adaptation it is validated with (cached).
-                    placement = placement_for(name)
+                    placement = placement_for(name, presses=config.presses(name) > 0)
                     n_members = POLICY_MEMBERS.get(name, 1)
                     if name == "rl" and config.rl_members is not None:
                         n_members = config.rl_members
@@ -320,8 +336,12 @@ def evaluate(
                 rl_path = None
                 if name == "rl":
                     assert model_path is not None and dataset_path is not None
+                    from skills.adaptation import RL_SIGMA_RULE
+
+                    rule = RL_SIGMA_RULE.get(placement or "grid", "dataset")
                     rl_path = rl_policy or rl_policy_path(members, dataset_path, config.seed,
-                                                          config.rl_updates, progress=progress)
+                                                          config.rl_updates, progress=progress,
+                                                          sigma_rule=rule)
                 episode = _episode_for(name, config)
                 trials = [
                     TrialConfig(hole=hole, policy=name, seed=config.seed, trial=i, episode=episode,

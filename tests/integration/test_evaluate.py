@@ -144,8 +144,9 @@ def test_evaluate_adapts_each_model_policy_with_its_placement(
     rows = {r["summary"]["policy"]: r["summary"] for r in rep["results"]}
     assert rows["nn"]["placement"] == "disc" and rows["nn"]["model"] == str(tmp_path / "round-15-disc.pt")
     assert rows["spiral"]["placement"] is None
-    assert skills.adaptation.placement_for("rl") == "grid"
-    assert skills.adaptation.placement_for("mpc") == "disc"
+    assert skills.adaptation.placement_for("rl") == "disc"
+    assert skills.adaptation.placement_for("rl", presses=False) == "grid"
+    assert skills.adaptation.placement_for("mpc", presses=False) == "disc"
 
 
 def test_cli_evaluate_writes_json_table_plots(tmp_path: Path) -> None:
@@ -230,14 +231,31 @@ def test_the_rl_policy_is_trained_once_per_set_of_member_models(
         return models[:members]
 
     monkeypatch.setattr(skills.adaptation, "adapted_member_paths", fake_members)
-    monkeypatch.setattr("skills.evaluate.rl_policy_path",
-                        lambda paths, *a, **k: pair if len(paths) == 2 else single)
+    rules = []
+
+    def fake_train(paths, *a, **k):  # type: ignore[no-untyped-def]
+        rules.append(k["sigma_rule"])
+        return pair if len(paths) == 2 else single
+
+    monkeypatch.setattr("skills.evaluate.rl_policy_path", fake_train)
     monkeypatch.setitem(skills.adaptation.POLICY_MEMBERS, "rl", 2)
     ep = EpisodeConfig(max_steps=1)
     rep = evaluate([get_hole("round-15")], EvalConfig(policies=("rl",), trials=1, workers=1, episode=ep))
-    assert asked == [("grid", 2)] and rep["results"][0]["summary"]["rl_policy"] == str(pair)
+    assert asked == [("disc", 2)] and rep["results"][0]["summary"]["rl_policy"] == str(pair)
+    assert rules == ["model"]
     rep = evaluate([get_hole("round-15")], EvalConfig(policies=("rl",), trials=1, workers=1, episode=ep,
-                                                      rl_members=1))
+                                                      rl_members=1, rl_presses=0))
     assert asked[-1] == ("grid", 1) and rep["results"][0]["summary"]["rl_policy"] == str(single)
+    assert rules[-1] == "dataset"  # one move per probe: the paper's policy, on the whole grid
     with pytest.raises(ValueError, match="rl_members"):
         EvalConfig(policies=("rl",), rl_members=0)
+
+
+def test_presses_per_policy_follow_the_options() -> None:
+    from policies.mpc import MPCConfig
+    from policies.rl import RL_PRESSES
+
+    cfg = EvalConfig(policies=("mpc", "rl", "nn"))
+    assert (cfg.presses("mpc"), cfg.presses("rl"), cfg.presses("nn")) == (MPCConfig().presses, RL_PRESSES, 0)
+    off = EvalConfig(policies=("mpc", "rl"), mpc_options=(("presses", 0),), rl_presses=0)
+    assert (off.presses("mpc"), off.presses("rl")) == (0, 0)

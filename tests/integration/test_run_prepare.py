@@ -95,16 +95,19 @@ def test_each_controller_gets_the_adaptation_it_is_validated_with(
     monkeypatch.setattr(cmd_run, "_rl_policy_file", fake_rl_file)
     rl = cmd_run.load_tree(_args(tree=TREES / "insertion.yaml", hole="x-15", policy="rl"))
     cmd_run.attach_models(rl, _args())
-    assert calls == [("x-15", "grid")]
-    assert rl.runtime.model_paths == {"x-15": tmp_path / "x-15-grid.pt"}
+    assert calls == [("x-15", "disc")]
+    assert rl.runtime.model_paths == {"x-15": tmp_path / "x-15-disc.pt"}
     # RL loads the policy trained as `pegskill evaluate` trains it (its ensemble, cached)
-    assert trained == [("x-15", "grid")]
+    assert trained == [("x-15", "disc")]
     assert rl.runtime.policy_files == {("rl", "x-15"): tmp_path / "x-15-rl.pt"}
-    # A tree with both: the hole's model is the disc one, RL's its own grid one.
+    # Controllers on other placements: the hole's model is the disc one, RL's its own.
+    monkeypatch.setitem(skills.adaptation.POLICY_PLACEMENT, "rl", "grid")
     both = cmd_run.load_tree(_args(tree=TREES / "insertion.yaml", hole="x-15", policy="mpc"))
     both.policies.add("rl")
     calls.clear()
+    trained.clear()
     cmd_run.attach_models(both, _args())
+    assert trained == [("x-15", "grid")]
     assert calls == [("x-15", "disc"), ("x-15", "grid")]
     assert both.runtime.model_paths == {"x-15": tmp_path / "x-15-disc.pt"}
     assert both.runtime.policy_model_paths == {("rl", "x-15"): tmp_path / "x-15-grid.pt"}
@@ -137,14 +140,16 @@ def test_the_rl_policy_file_is_the_one_evaluate_trains(
         asked["members"] = (hole.name, points, seed, placement, members)
         return paths[:members]
 
-    def fake_train(model_paths, dataset_path, seed, updates, progress=False):  # type: ignore[no-untyped-def]
-        asked["rl"] = (model_paths, dataset_path, seed, updates, progress)
+    def fake_train(model_paths, dataset_path, seed, updates, progress=False, sigma_rule="dataset"):  # type: ignore[no-untyped-def]
+        asked["rl"] = (model_paths, dataset_path, seed, updates, progress, sigma_rule)
         return tmp_path / "policy.pt"
 
     paths = members
     monkeypatch.setattr(skills.adaptation, "adapted_member_paths", fake_members)
     monkeypatch.setattr(skills.evaluate, "rl_policy_path", fake_train)
-    out = cmd_run._rl_policy_file(get_hole("x-15"), _args(points=12, seed=7), "grid")
+    out = cmd_run._rl_policy_file(get_hole("x-15"), _args(points=12, seed=7), "disc")
     assert out == tmp_path / "policy.pt"
-    assert asked["members"] == ("x-15", 12, 7, "grid", skills.adaptation.POLICY_MEMBERS["rl"])
-    assert asked["rl"] == (members, tmp_path / "a.npz", 7, None, False)  # _args() is quiet
+    assert asked["members"] == ("x-15", 12, 7, "disc", skills.adaptation.POLICY_MEMBERS["rl"])
+    assert asked["rl"] == (members, tmp_path / "a.npz", 7, None, False, "model")  # _args() is quiet
+    cmd_run._rl_policy_file(get_hole("x-15"), _args(points=12, seed=7), "grid")
+    assert asked["rl"][-1] == "dataset"

@@ -272,10 +272,10 @@ def test_train_rl_cli_writes_a_loadable_policy(tmp_path, capsys) -> None:  # typ
     assert json.loads(capsys.readouterr().out)["members"] == 2
     both = RLPolicy.load(pair)
     assert len(both.actors) == 2 and both.meta["models"] == [str(model_path), str(second)]
-    assert policy.meta["config"]["reward"]["sigma_rule"] == "dataset"
-    model_rule = tmp_path / "rl-model.pt"
-    assert main([*argv[:4], str(model_rule), *argv[5:], "--sigma-rule", "model"]) == 0
-    assert RLPolicy.load(model_rule).meta["config"]["reward"]["sigma_rule"] == "model"
+    assert policy.meta["config"]["reward"]["sigma_rule"] == "model"  # as evaluate, in disc models
+    dataset_rule = tmp_path / "rl-dataset.pt"
+    assert main([*argv[:4], str(dataset_rule), *argv[5:], "--sigma-rule", "dataset"]) == 0
+    assert RLPolicy.load(dataset_rule).meta["config"]["reward"]["sigma_rule"] == "dataset"
     quiet = tmp_path / "rl-quiet.pt"
     assert main([*argv[:4], str(quiet), *argv[5:], "--obs-noise", "0"]) == 0
     assert RLPolicy.load(quiet).meta["config"]["obs_noise"] == 0.0
