@@ -54,14 +54,14 @@ log = logging.getLogger(__name__)
 DIRECTION_NAMES = ("E", "S", "W", "N", "NE", "SW", "SE", "NW")
 #: Default `RLPolicy.presses` where the policy has its model (`policies.registry`). Chosen in
 #: session 8 with RL in `grid` models (Table I, seed 0, 100 trials per hole, round / square /
-#: triangle / ellipse / hexagon / x-15), robot time per success: 8.8 / 8.2 / 9.9 / 9.6 / 8.8 / 9.2 s with 16, 8.8 / 9.7 / 11.3 / 10.9 /
-#: 9.3 / 9.9 s with 8, 21.9 / 16.8 / 18.0 / 20.8 / 22.2 / 21.1 s with none (the paper's: 2.6-3.4
-#: probes per success); success 1.00 on all six with 16 at seeds 0 and 1 (without: down to
-#: 0.98 and 0.93). 24 presses: triangle-15 9.6 / 9.4 s at seeds 0 / 1 against 9.9 / 9.3. The
-#: best-first search against the greedy path alone (8 presses): round-15 8.8 s against 9.9,
-#: hexagon-15 9.3 against 11.7. Predicting each point in one step from the latest probe
-#: instead of along the path (as MPC does): triangle-15 10.5 s against 9.9, ellipse-15 9.2
-#: against 9.6.
+#: triangle / ellipse / hexagon / x-15), robot time per success: 8.8 / 8.2 / 9.9 / 9.6 / 8.8 /
+#: 9.2 s with 16, 8.8 / 9.7 / 11.3 / 10.9 / 9.3 / 9.9 s with 8, 21.9 / 16.8 / 18.0 / 20.8 /
+#: 22.2 / 21.1 s with none (the paper's: 2.6-3.4 probes per success); success 1.00 on all
+#: six with 16 at seeds 0 and 1 (without: down to 0.98 and 0.93). 24 presses: triangle-15 9.6
+#: / 9.4 s at seeds 0 / 1 against 9.9 / 9.3. The best-first search against the greedy path
+#: alone (8 presses): round-15 8.8 s against 9.9, hexagon-15 9.3 against 11.7. Predicting
+#: each point in one step from the latest probe instead of along the path (as MPC does):
+#: triangle-15 10.5 s against 9.9, ellipse-15 9.2 against 9.6.
 RL_PRESSES = 16
 
 DIRECTIONS = np.array(
