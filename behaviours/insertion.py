@@ -364,8 +364,9 @@ class PolicyStep(PortBehaviour, JobBehaviour):
         in clearance_m (float): height of the peg tip above the surface while moving, m.
         in speed_mps (float): move speed, m/s.
         out action (ndarray (2,)): the move made, m.
-        out alternatives (ndarray (k, 2)): base-frame xy of the policy's next-best points,
-            for `PressAlternatives` (`Policy.alternatives`: MPC's; none for the others).
+        out alternatives (ndarray (k, 2)): base-frame xy of the points to press, best first,
+            for `PressAlternatives` (`Policy.press_points`: MPC's moved-to point and its
+            next-best ones; RL's ranked points; none for the others).
 
     Setup: cell=Cell, runtime=Runtime.
     """
@@ -382,7 +383,7 @@ class PolicyStep(PortBehaviour, JobBehaviour):
     }
     OUTPUT_PORTS = {
         "action": port(np.ndarray, "the move made (dx, dy), m"),
-        "alternatives": port(np.ndarray, "(k, 2) base-frame xy of the policy's next-best points, m"),
+        "alternatives": port(np.ndarray, "(k, 2) base-frame xy of the points to press, best first, m"),
     }
 
     def __init__(self, name: str, **kwargs: Any) -> None:
@@ -448,11 +449,12 @@ class PolicyStep(PortBehaviour, JobBehaviour):
 
 
 class PressAlternatives(PortBehaviour, JobBehaviour):
-    """Press the point the last move reached, then the policy's next-best points, upright.
+    """Press the points the policy ranks after its move (the moved-to one among them), upright.
 
     A press is one upright guarded descent (about 0.45 s of robot time, a multi-pose probe
-    about 6 s), so where the policy ranks more points than the one it moved to (MPC:
-    `Policy.alternatives`), they are tried before the next state is measured. It stops at
+    about 6 s), so where the policy ranks points to press (`Policy.press_points`: MPC its
+    moved-to point and then its next-best ones, RL the points of its imagined paths, the
+    moved-to one among them), they are tried before the next state is measured. It stops at
     the first that goes in and leaves the peg there; the episode then reads as if the move
     had gone to that point and its probe had gone in.
 
@@ -463,7 +465,7 @@ class PressAlternatives(PortBehaviour, JobBehaviour):
 
     Ports:
         in episode (Episode): the episode (its xy_m is the moved-to point).
-        in alternatives (ndarray (k, 2)): base-frame xy of the further points, best first.
+        in alternatives (ndarray (k, 2)): base-frame xy of the points to press, best first.
         in f_max_n (float): contact threshold on |Fz|, N.
         out inserted (bool): a press went in.
         out depth_m (float): the depth of the last press below the surface, m.
@@ -473,7 +475,7 @@ class PressAlternatives(PortBehaviour, JobBehaviour):
 
     INPUT_PORTS = {
         "episode": port(Episode, "the episode record"),
-        "alternatives": port(np.ndarray, "(k, 2) base-frame xy of the further points, best first, m"),
+        "alternatives": port(np.ndarray, "(k, 2) base-frame xy of the points to press, best first, m"),
         "f_max_n": port(float, "contact threshold on |Fz|, N", default=10.0),
     }
     OUTPUT_PORTS = {
@@ -502,7 +504,7 @@ class PressAlternatives(PortBehaviour, JobBehaviour):
         spec = self.runtime.hole(ep.hole)
         config = dataclasses.replace(self.runtime.probe, f_max_n=float(self.read("f_max_n")))
         self._episode = ep
-        self._points = np.concatenate([ep.xy_m[None], others])
+        self._points = others
         self._args = (ep.surface_z_m, config, spec.peg_radius_m, getattr(spec, "peg_vertices_m", None),
                       str(getattr(spec, "material", "rigid")))
 

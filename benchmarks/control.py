@@ -103,6 +103,7 @@ def bench_rl(model: LSTMDynamics, dataset: GridDataset, updates: int, seed: int,
         times.append(time.perf_counter() - t0)
     act = {f"act_{k}": v for k, v in percentiles(times).items()}
     policy.model, policy.presses = model, RL_PRESSES
+    policy.reset(dataset.goal_state(), seed)  # the search weighs its points by the goal
     search = []
     for _ in range(200):
         idx = rng.integers(len(dataset), size=2)

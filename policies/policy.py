@@ -51,6 +51,11 @@ class Policy(abc.ABC):
 
     #: Registry name (`mpc`, `rl`, `spiral`, `random`, `nn`).
     name: str = "policy"
+    #: Whether `press_points` presses the move's own point before the `alternatives`. False:
+    #: the alternatives rank it among themselves (where they leave it out, the next probe's
+    #: upright pose is its check). A policy whose move is one step of a longer way (RL's unit
+    #: moves) should not spend the first press on a point it does not expect to be the hole.
+    press_move_first: bool = True
 
     def __init__(self, limits: MoveLimits | None = None) -> None:
         self.limits = limits or MoveLimits()
@@ -86,8 +91,8 @@ class Policy(abc.ABC):
 
         The episode presses them, best first, before it measures the next state (a press
         costs a fraction of a multi-pose probe). They are moves from the same position as
-        `action` (the latest state's); `press_points` drops any the limits forbid. The
-        default has none.
+        `action` (the latest state's); `press_points` drops any the limits forbid. With
+        `press_move_first` False they may include `action` itself. The default has none.
 
         Args:
             states, actions: as for `act`.
@@ -101,9 +106,12 @@ class Policy(abc.ABC):
     def press_points(
         self, states: NDArray[np.float64], actions: NDArray[np.float64], action: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """`alternatives` within the limits: the moves past the step limit, out of the
-        workspace disc or not finite are dropped (clipping would stack them on the border;
-        the 1e-6 slack lets float32 points on a limit through).
+        """The moves to press after `action`, in order: `action` itself first (where
+        `press_move_first`), then the `alternatives` within the limits. Moves past the step
+        limit, out of the workspace disc or not finite are dropped (clipping would stack
+        them on the border; the 1e-6 slack lets float32 points on a limit through). None
+        when there are no alternatives: then nothing is pressed and the next probe's
+        upright pose checks the move.
 
         What the episode and `PressAlternatives` press; override `alternatives`, not this.
         """
@@ -113,4 +121,7 @@ class Policy(abc.ABC):
         ok = (np.all(np.isfinite(moves), axis=1)
               & (np.linalg.norm(moves, axis=1) <= self.limits.step_limit_m * (1 + 1e-6))
               & (np.linalg.norm(offset + moves, axis=1) <= self.limits.workspace_radius_m * (1 + 1e-6)))
-        return moves[ok]
+        moves = moves[ok]
+        if len(moves) == 0 or not self.press_move_first:
+            return moves
+        return np.vstack([np.asarray(action, dtype=np.float64).reshape(1, 2), moves])

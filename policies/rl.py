@@ -63,6 +63,19 @@ DIRECTION_NAMES = ("E", "S", "W", "N", "NE", "SW", "SE", "NW")
 #: each point in one step from the latest probe instead of along the path (as MPC does):
 #: triangle-15 10.5 s against 9.9, ellipse-15 9.2 against 9.6.
 RL_PRESSES = 16
+#: Default `RLPolicy.press_goal_weight`: the search's priority is log p(path) + this x
+#: log G(F_hat_end, F_g) (`goal_similarity`; G's sigma is the reward's). Session 9, RL in
+#: `disc` models with the model-calibrated sigma, 100 trials per hole, seeds 0 / 1 / 2, robot
+#: s per success: triangle-15 9.1 / 8.2 / 8.7 and hexagon-15 8.7 / 8.9 / 8.9 with 300
+#: against 9.2 / 8.7 / 9.2 and 10.0 / 9.9 / 10.9 with 0 (moved-to point pressed first);
+#: 100: triangle-15 9.4 / 8.4 / 9.2, hexagon-15 9.1 / 9.3 / 9.1; 1000: triangle-15 9.9 /
+#: 8.4 / 9.8. With sigma 800-1200 a weight of 300 scales the squared normalised distance to
+#: the goal by about 1/3 against the log probability of the moves. Ranking the moved-to
+#: point by the same priority instead of pressing it first (`press_move_first`): with 300,
+#: triangle-15 9.1 / 8.2 / 8.7 s against 9.4 / 8.5 / 9.0, round-15 7.6 / 7.3 / 7.4 against
+#: 7.8 / 7.7 / 7.7 (the first press of a unit move from 2 mm out went in on 4 of 100
+#: triangle-15 trials).
+RL_PRESS_GOAL_WEIGHT = 300.0
 
 DIRECTIONS = np.array(
     [[1, 0], [0, -1], [-1, 0], [0, 1], [1, 1], [-1, -1], [1, -1], [-1, 1]], dtype=np.float64
@@ -573,17 +586,25 @@ class RLPolicy(Policy):
             no alternatives.
         presses: how many points of the actors' imagined paths to offer for upright
             presses after a move (`alternatives`); 0: the paper's policy, one move per probe.
+        press_goal_weight: weight of the model's goal similarity in the search's priority
+            (`alternatives`; 0: the actors' probabilities alone).
     """
 
     name = "rl"
+    #: The move is one unit step of a longer way: `alternatives` ranks its point.
+    press_move_first = False
 
     def __init__(self, actor: nn.Module | Sequence[nn.Module], norm: Normaliser, unit_m: float,
                  limits: MoveLimits | None = None, hidden: int = 64, meta: dict[str, Any] | None = None,
                  avoid_revisits: bool = True, model: DynamicsModel | None = None,
-                 presses: int = 0) -> None:
+                 presses: int = 0, press_goal_weight: float = RL_PRESS_GOAL_WEIGHT) -> None:
         super().__init__(limits)
         if presses < 0:
             raise ValueError(f"presses must be >= 0, got {presses}")
+        if not press_goal_weight >= 0:
+            raise ValueError(f"press_goal_weight must be >= 0, got {press_goal_weight}")
+        self.press_goal_weight = float(press_goal_weight)
+        self._z_goal: torch.Tensor | None = None
         self.avoid_revisits = avoid_revisits
         self.model = model.eval() if model is not None else None
         self.presses = int(presses)
@@ -598,7 +619,13 @@ class RLPolicy(Policy):
         self._std = torch.as_tensor(norm.std, dtype=torch.float32)
 
     def reset(self, goal_state: NDArray[np.float64] | None, seed: int) -> None:
-        """Stateless and greedy: nothing to reset (the goal was fixed at training)."""
+        """Greedy, so nothing to reset for `act` (the goal was fixed at training); the
+        press search (`alternatives`) weighs its points by their similarity to `goal_state`."""
+        if goal_state is None:
+            self._z_goal = None
+        else:
+            g = np.asarray(goal_state, dtype=np.float64).reshape(STATE_DIM)
+            self._z_goal = (torch.as_tensor(g, dtype=torch.float32) - self._mean) / self._std
 
     @torch.inference_mode()
     def probabilities(self, z: torch.Tensor) -> torch.Tensor:
@@ -638,14 +665,16 @@ class RLPolicy(Policy):
     @torch.inference_mode()
     def alternatives(self, states: NDArray[np.float64], actions: NDArray[np.float64],
                      action: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The most probable next points of the actors' paths through the learned dynamics.
+        """The points to press after the move `action`, best first, the moved-to one among them.
 
-        A best-first search over imagined unit-move sequences from the point `action`
-        reaches: a sequence's priority is the product of the actors' probabilities of its
-        moves, each move's probability read from the state the model predicts before it
-        (with its memory of the episode, as in training). Each popped sequence's end point
-        is one alternative (a move from the current position); positions already probed,
-        already offered or outside the limits are skipped. Up to `presses`, best first.
+        A best-first search over imagined unit-move sequences from the current position,
+        the first move being `action`: a sequence's priority is the log of the product of
+        the actors' probabilities of its moves (after the first, which is taken), each read
+        from the state the model predicts before it (with its memory of the episode, as in
+        training), plus `press_goal_weight` x log G of the state predicted at its end
+        (`goal_similarity` to the goal state of `reset`, the reward's sigma). Each popped
+        sequence's end point is one press (a move from the current position); positions
+        already probed or offered, or outside the limits, are skipped. Up to `presses`.
         """
         import heapq
 
@@ -659,11 +688,13 @@ class RLPolicy(Policy):
             _, hidden = model(s[None, :-1], a[None])
         done = np.asarray(actions, dtype=np.float64).reshape(-1, 2)
         offset = done.sum(axis=0) if len(done) else np.zeros(2)
-        # positions relative to the current one: the probed path, then the move's point
+        # positions relative to the current one that are not pressed: the probed path
         taken = [p - offset for p in np.vstack([np.zeros((1, 2)), np.cumsum(done, axis=0)])]
         first = np.asarray(action, dtype=np.float64).reshape(2)
-        taken.append(first)
         tol = 0.25 * self.unit_m
+        weight = self.press_goal_weight if self._z_goal is not None else 0.0
+        sigma = float(self.meta.get("sigma", 1.0))
+        moves = torch.as_tensor(DIRECTIONS * self.unit_m, dtype=torch.float32)
 
         def fresh(target: NDArray[np.float64]) -> bool:
             if (np.linalg.norm(target) > self.limits.step_limit_m
@@ -671,35 +702,53 @@ class RLPolicy(Policy):
                 return False
             return min(float(np.linalg.norm(target - q)) for q in taken) > tol
 
-        # heap of (-log probability, tie-break, end point, parent state, parent memory, move)
-        heap: list[tuple[float, int, NDArray[np.float64], torch.Tensor, Any, NDArray[np.float64]]] = []
+        def log_g(pred: torch.Tensor) -> NDArray[np.float64]:
+            """log G of predicted physical states (n, 30); zeros without a goal."""
+            if self._z_goal is None or weight == 0.0:
+                return np.zeros(len(pred))
+            z = (pred - self._mean) / self._std
+            return (-((z - self._z_goal) ** 2).sum(-1) / sigma).double().numpy()
+
+        # heap of (-priority, tie-break, end point, state there, memory there, log probability,
+        # whether its next moves are in the heap already)
+        heap: list[tuple[float, int, NDArray[np.float64], torch.Tensor, Any, float, bool]] = []
         count = 0
-        last_move = torch.as_tensor(first.reshape(1, 1, 2), dtype=torch.float32)
-        node_state, node_hidden = model(s[None, -1:], last_move, hidden)
-        node_logp, node_pos = 0.0, first
-        out: list[NDArray[np.float64]] = []
-        while True:
-            z = ((node_state[0, -1] - self._mean) / self._std).clamp(-10, 10)
+
+        def expand(pos: NDArray[np.float64], state: torch.Tensor, memory: Any, logp: float) -> None:
+            """Push the 8 next moves from `pos`, predicted in one batched model call."""
+            nonlocal count
+            z = ((state[0, -1] - self._mean) / self._std).clamp(-10, 10)
             probs = self.probabilities(z[None])[0].double().numpy()
+            nxt, nxt_memory = model(state[:, -1:].expand(len(moves), 1, -1).contiguous(), moves[:, None, :],
+                                    tuple(h.expand(-1, len(moves), -1).contiguous() for h in memory))
+            lg = log_g(nxt[:, -1])
             for idx in range(len(DIRECTIONS)):
-                step = DIRECTIONS[idx] * self.unit_m
-                target = node_pos + step
+                target = pos + DIRECTIONS[idx] * self.unit_m
                 if probs[idx] > 0 and fresh(target):
                     count += 1
-                    heapq.heappush(heap, (-(node_logp + math.log(probs[idx])), count, target,
-                                          node_state, node_hidden, step))
+                    lp = logp + math.log(probs[idx])
+                    child = tuple(h[:, idx:idx + 1].contiguous() for h in nxt_memory)
+                    heapq.heappush(heap, (-(lp + weight * float(lg[idx])), count, target, nxt[idx:idx + 1],
+                                          child, lp, False))
+
+        # The moved-to point competes with the points beyond it: its next moves go in first.
+        state, memory = model(s[None, -1:], torch.as_tensor(first.reshape(1, 1, 2), dtype=torch.float32),
+                              hidden)
+        if fresh(first):
+            root = -weight * float(log_g(state[:, -1])[0])
+            heapq.heappush(heap, (root, count, first, state, memory, 0.0, True))
+        expand(first, state, memory, 0.0)
+        out: list[NDArray[np.float64]] = []
+        while len(out) < self.presses:
             while heap and not fresh(heap[0][2]):
                 heapq.heappop(heap)
-            if not heap or len(out) == self.presses:
+            if not heap:
                 break
-            neg, _, node_pos, parent_state, parent_hidden, step = heapq.heappop(heap)
-            node_logp = -neg
-            taken.append(node_pos)
-            out.append(node_pos)
-            if len(out) == self.presses:
-                break
-            move = torch.as_tensor(step.reshape(1, 1, 2), dtype=torch.float32)
-            node_state, node_hidden = model(parent_state, move, parent_hidden)
+            _, _, pos, state, memory, logp, expanded = heapq.heappop(heap)
+            taken.append(pos)
+            out.append(pos)
+            if not expanded:
+                expand(pos, state, memory, logp)
         return np.array(out).reshape(-1, 2)
 
     def save(self, path: str | os.PathLike[str]) -> None:

@@ -5,8 +5,10 @@ The trial starts at an offset from the hole (the rough-alignment error), then fo
 policies that need no state, such as the spiral), stop when the upright probe went in,
 else ask the policy for the next move. The success check is the upright press alone, made
 before the other four poses, so a probe that finds the peg in costs one press, not five.
-A policy with alternatives (MPC's next-best points, `Policy.alternatives`) gets its move's
-point and then those pressed upright, about 0.45 s each, before the next probe. It records
+A policy with alternatives (MPC's and RL's next-best points, `Policy.alternatives`) gets
+its move's point and those pressed upright, about 0.45 s each, before the next probe, in
+the order `Policy.press_points` gives (the move's point first for MPC; where RL ranks it
+for RL, or left to the next probe's upright pose). It records
 the positions, states, moves and the simulated robot time (the sim's clock advances with
 every motion at the probe's speeds).
 """
@@ -222,16 +224,16 @@ def run_episode(
             w0 = time.monotonic()
             history = np.array(actions).reshape(-1, 2)
             a = policy.act(np.array(states), history)
-            alternatives = policy.press_points(np.array(states), history, a)
+            points = policy.press_points(np.array(states), history, a)
             policy_s += time.monotonic() - w0
             actions.append(np.asarray(a, dtype=np.float64))
             base, pos = pos, pos + a
             pressed = False
-            if len(alternatives):
-                # Cheap presses first: the move's own point, then the policy's next best.
-                # Where one goes in, that point is the trial's last; the move recorded is
-                # the one made to it.
-                for move in [a, *alternatives]:
+            if len(points):
+                # Cheap presses first (the move's own point among them, where the policy
+                # ranks it). Where one goes in, that point is the trial's last; the move
+                # recorded is the one made to it.
+                for move in points:
                     presses += 1
                     if press(base + move):
                         actions[-1] = np.asarray(move, dtype=np.float64)
@@ -243,7 +245,8 @@ def run_episode(
                         break
                 if success:
                     break
-                pressed = True
+                # Only a press of the move's own point is its check; else the next probe's is.
+                pressed = bool(np.any(np.all(np.abs(points - a) <= 1e-9, axis=1)))
     except DeviceError as e:
         error = f"{type(e).__name__}: {e}"
         log.warning("trial ended by a device error: %s", error)

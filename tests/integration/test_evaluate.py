@@ -93,6 +93,23 @@ def test_presses_after_the_last_move_are_its_final_check(round15) -> None:  # ty
     assert res.inserted.tolist() == [False, False] and not res.states[-1].any()
 
 
+def test_a_policy_that_ranks_its_own_move_gets_only_its_points_pressed(round15) -> None:  # type: ignore[no-untyped-def]
+    start = np.array([0.0, -0.0021])
+    # RL's way (`press_move_first` False): the moved-to point only where the policy ranks it
+    policy = _Scripted((0.0, 0.0012), [(0.0005, 0.0012), (0.0, 0.0021)])
+    policy.press_move_first = False
+    res = run_episode(round15, policy, None, start, EpisodeConfig(max_steps=6), seed=0)
+    assert res.success and res.steps == 1 and res.presses == 2
+    # left out and all missed: the moved-to point is not pressed, so after the last move the
+    # upright press of the final check measures it (a press, no state)
+    policy = _Scripted((0.0, 0.0012), [(0.0005, 0.0012)])
+    policy.press_move_first = False
+    res = run_episode(round15, policy, None, start, EpisodeConfig(max_steps=1), seed=0)
+    assert not res.success and res.presses == 1
+    np.testing.assert_allclose(res.offsets_m, [start, [0.0, -0.0009]], atol=1e-12)
+    assert res.inserted.tolist() == [False, False]
+
+
 def test_trials_are_pure_functions_of_config_and_seed() -> None:
     hole = get_hole("round-15")
     ep = EpisodeConfig(max_steps=3)

@@ -56,7 +56,20 @@ def test_press_points_drop_what_the_limits_forbid() -> None:
     policy = _Offers(LIMITS)
     # 1 mm moved along +y: (0, 0.0006) more would leave the 1.5 mm disc, (0.0009, 0) is a step too long
     kept = policy.press_points(np.zeros((2, 30)), np.array([[0.0, 0.001]]), np.zeros(2))
+    # the move's own point first (`press_move_first`), then the alternatives the limits allow
+    np.testing.assert_allclose(kept, [[0.0, 0.0], [0.0005, 0.0], [0.0, -0.0007]])
+    policy.press_move_first = False
+    kept = policy.press_points(np.zeros((2, 30)), np.array([[0.0, 0.001]]), np.zeros(2))
     np.testing.assert_allclose(kept, [[0.0005, 0.0], [0.0, -0.0007]])
+
+
+def test_no_alternatives_means_nothing_to_press() -> None:
+    class Plain(_Offers):
+        def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray) -> np.ndarray:
+            return np.zeros((0, 2))
+
+    kept = Plain(LIMITS).press_points(np.zeros((1, 30)), np.zeros((0, 2)), np.array([0.001, 0.0]))
+    assert kept.shape == (0, 2)
 
 
 def test_registry_errors_are_one_line() -> None:

@@ -374,7 +374,19 @@ def test_policy_step_writes_the_policy_alternatives_in_the_base_frame() -> None:
     node.setup(cell=cell, runtime=runtime(pol))
     tick_until_done(node)
     assert node.status == S
-    np.testing.assert_allclose(BB.get("/alts"), [[0.0115, 0.0205], [0.0105, 0.0195]])
+    # the moved-to point first (`Policy.press_move_first`), then the alternatives
+    np.testing.assert_allclose(BB.get("/alts"), [[0.011, 0.02], [0.0115, 0.0205], [0.0105, 0.0195]])
+    ep = episode((0.01, 0.02))
+    ep.states = [np.zeros(30)]
+    put("/ep", ep)
+    ranks_own = FakePolicy((0.001, 0.0), alternatives=[(0.0015, 0.0005), (0.001, 0.0)])
+    ranks_own.press_move_first = False  # it ranks the moved-to point itself, as RL does
+    node = PolicyStep("step2").wire(
+        "/", literals={"policy": "fake"}, episode="ep", action="action", alternatives="alts"
+    )
+    node.setup(cell=cell, runtime=runtime(ranks_own))
+    tick_until_done(node)
+    np.testing.assert_allclose(BB.get("/alts"), [[0.0115, 0.0205], [0.011, 0.02]])
     ep = episode()
     ep.states = [np.zeros(30)]
     put("/ep", ep)
@@ -407,7 +419,7 @@ def test_press_alternatives_stops_at_the_first_point_that_goes_in() -> None:
     cell = fake_cell(hole_xy_m=(0.0005, 0.0008))
     ep = moved_episode()
     put("/ep", ep)
-    node = press_node(cell, [(0.0025, 0.0), (0.0005, 0.0008), (0.0, 0.0)])
+    node = press_node(cell, [ep.xy_m, (0.0025, 0.0), (0.0005, 0.0008), (0.0, 0.0)])
     statuses = tick_until_done(node)
     assert statuses[0] == R and statuses[-1] == S and BB.get("/inserted")
     assert "press 3 of 4 went in" in node.feedback_message
@@ -427,7 +439,7 @@ def test_press_alternatives_fails_when_none_goes_in_or_there_are_none() -> None:
     cell = fake_cell(hole_xy_m=(0.004, 0.0))
     ep = moved_episode()
     put("/ep", ep)
-    node = press_node(cell, [(0.0003, 0.0003), (0.0, 0.0005)])
+    node = press_node(cell, [ep.xy_m, (0.0003, 0.0003), (0.0, 0.0005)])
     tick_until_done(node)
     assert node.status == F and "3 presses, none in" in node.feedback_message and not BB.get("/inserted")
     assert not ep.inserted and not ep.pressed_in and ep.steps == 1 and len(ep.presses_xy_m) == 3

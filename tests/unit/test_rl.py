@@ -381,17 +381,43 @@ def _fixed_policy(probs: list[float], **kwargs) -> RLPolicy:  # type: ignore[no-
 
 
 def test_alternatives_follow_the_most_probable_imagined_paths_first() -> None:
-    # E 0.6, N 0.3, the rest 0.1 / 6: paths E (0.6), E E (0.36), N (0.3), E E E (0.216), ...
+    # No goal (so no goal weight): the moved-to point (the path taken), then E (0.6), E E
+    # (0.36), N (0.3), E E E (0.216), ...; E 0.6, N 0.3, the rest 0.1 / 6
     probs = [0.6, 0.1 / 6, 0.1 / 6, 0.3, 0.1 / 6, 0.1 / 6, 0.1 / 6, 0.1 / 6]
-    policy = _fixed_policy(probs, presses=4)
+    policy = _fixed_policy(probs, presses=5)
+    assert not policy.press_move_first  # it ranks the moved-to point itself
     action = np.array([0.0, -0.002])
     alts = policy.alternatives(np.zeros((1, 30)), np.zeros((0, 2)), action)
     e, n = np.array([0.001, 0.0]), np.array([0.0, 0.001])
-    np.testing.assert_allclose(alts, [action + e, action + 2 * e, action + n, action + 3 * e], atol=1e-12)
+    np.testing.assert_allclose(alts, [action, action + e, action + 2 * e, action + n, action + 3 * e],
+                               atol=1e-12)
     # a point already probed is never offered: the start is action + n here
     start_at_n = policy.alternatives(np.zeros((2, 30)), np.array([[0.0, 0.0]]), -n)
     assert not np.any(np.all(np.isclose(start_at_n, 0.0, atol=1e-12), axis=1))
-    assert len(start_at_n) == 4
+    assert len(start_at_n) == 5
+
+
+def test_the_goal_weight_presses_what_the_model_predicts_nearest_the_goal_first() -> None:
+    # The actors favour N; the hole is 3 mm E of the start, the move went 1 mm E.
+    probs = [0.3, 0.1 / 6, 0.1 / 6, 0.6, 0.1 / 6, 0.1 / 6, 0.1 / 6, 0.1 / 6]
+    model = LinearFieldDynamics()
+    start = np.array([-0.003, 0.0])
+    action = np.array([0.001, 0.0])
+    e = np.array([0.001, 0.0])
+    norm = Normaliser(np.zeros(30), np.full(30, 10.0))
+
+    def ranked(weight: float) -> np.ndarray:
+        policy = RLPolicy([_FixedProbabilities(probs)], norm, 0.001, model=model, presses=3,
+                          press_goal_weight=weight, meta={"sigma": 1.0})
+        policy.reset(model.state_at(np.zeros(2)), seed=0)
+        return policy.alternatives(model.state_at(start)[None], np.zeros((0, 2)), action)
+
+    np.testing.assert_allclose(ranked(0.0)[:2], [action, action + np.array([0.0, 0.001])], atol=1e-12)
+    # weighted: the hole (start + 3 E) before the moved-to point, which the model calls farther
+    hole = -start
+    assert np.allclose(ranked(300.0)[:2], [action + e, hole], atol=1e-12)
+    with pytest.raises(ValueError, match="press_goal_weight"):
+        RLPolicy([_FixedProbabilities(probs)], norm, 0.001, press_goal_weight=-1.0)
 
 
 def test_alternatives_stay_within_the_limits_and_need_the_model() -> None:
@@ -401,7 +427,7 @@ def test_alternatives_stay_within_the_limits_and_need_the_model() -> None:
     alts = policy.alternatives(np.zeros((1, 30)), np.zeros((0, 2)), np.array([0.001, 0.0]))
     assert len(alts) == 10
     assert np.linalg.norm(alts, axis=1).max() <= 0.0035 + 1e-12
-    assert np.allclose(alts[:2], [[0.002, 0.0], [0.003, 0.0]])  # E while the step limit lets it
+    assert np.allclose(alts[:3], [[0.001, 0.0], [0.002, 0.0], [0.003, 0.0]])  # E while the step limit lets it
     assert _fixed_policy(probs, presses=0).alternatives(np.zeros((1, 30)), np.zeros((0, 2)),
                                                        np.zeros(2)).shape == (0, 2)
     no_model = RLPolicy([_FixedProbabilities(probs)], Normaliser(np.zeros(30), np.ones(30)), 0.001, presses=3)
