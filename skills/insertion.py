@@ -12,10 +12,10 @@
             Sequence move
               DynamicsPredict predict   score the model's last prediction
               PolicyStep      policy_step   a_t from the policy; the arm moves
-              PressAlternatives press      upright presses at the new point and the
-                                            policy's next-best ones (MPC): SUCCESS when
-                                            one goes in; FAILURE (go round again) when
-                                            none does or there are none
+              PressAlternatives press      upright presses at the points the policy
+                                            ranks (MPC, RL; the new point among them):
+                                            SUCCESS when one goes in; FAILURE (go round
+                                            again) when none does or there are none
 
 In a tree file it is one node (`Insertion`, registered through the `pegskill.behaviours`
 entry point group): ``- Insertion: {name: first, hole: round-15, policy: mpc}``. Every key
