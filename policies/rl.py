@@ -69,8 +69,8 @@ DIRECTION_NAMES = ("E", "S", "W", "N", "NE", "SW", "SE", "NW")
 RL_PRESSES = 32
 #: Default `RLPolicy.press_goal_weight`: the search's priority is log p(path) + this x
 #: log G(F_hat_end, F_g) (`goal_similarity`; G's sigma is the reward's). Session 9, RL in
-#: `disc` models with the model-calibrated sigma, 100 trials per hole, seeds 0 / 1 / 2, robot
-#: s per success: triangle-15 9.1 / 8.2 / 8.7 and hexagon-15 8.7 / 8.9 / 8.9 with 300
+#: `disc` models with the model-calibrated sigma, 16 presses, 100 trials per hole, seeds 0 /
+#: 1 / 2, robot s per success: triangle-15 9.1 / 8.2 / 8.7 and hexagon-15 8.7 / 8.9 / 8.9 with 300
 #: against 9.2 / 8.7 / 9.2 and 10.0 / 9.9 / 10.9 with 0 (moved-to point pressed first);
 #: 100: triangle-15 9.4 / 8.4 / 9.2, hexagon-15 9.1 / 9.3 / 9.1; 1000: triangle-15 9.9 /
 #: 8.4 / 9.8. With sigma 800-1200 a weight of 300 scales the squared normalised distance to
