@@ -348,7 +348,9 @@ class PolicyStep(PortBehaviour, JobBehaviour):
     The policy (`mpc`, `rl`, `spiral`, `random`, `nn`, built once per hole by the runtime's
     factory, reset at the episode's first step toward the hole's goal state) proposes
     a_t from the episode's states and moves; the arm then moves the peg, upright and
-    `clearance_m` above the surface, over the new point with `Arm.move_linear`.
+    `clearance_m` above the surface, over the new point with `Arm.move_linear`. The points
+    to press come from `Policy.press_points`, told the episode's earlier presses (which all
+    missed: the episode goes on) so that none is pressed twice.
 
     SUCCESS: the move was made. FAILURE: the step budget is spent (`max_steps` probes made),
     the policy or the arm failed, or an input is missing (the message says which).
@@ -417,7 +419,9 @@ class PolicyStep(PortBehaviour, JobBehaviour):
             policy.reset(self.runtime.goal_state(ep.hole), self.runtime.seed)
         states, actions = ep.states_array(), ep.actions_array()
         action = np.asarray(policy.act(states, actions), dtype=np.float64).reshape(2)
-        others = np.asarray(policy.press_points(states, actions, action), dtype=np.float64).reshape(-1, 2)
+        missed = np.array(ep.presses_xy_m, dtype=np.float64).reshape(-1, 2) - ep.xy_m
+        others = np.asarray(policy.press_points(states, actions, action, missed),
+                            dtype=np.float64).reshape(-1, 2)
         others = ep.xy_m + others
         target_xy = ep.xy_m + action
         z = ep.surface_z_m + float(cfg["clearance_m"])

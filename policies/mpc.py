@@ -527,13 +527,15 @@ class CEMPolicy(Policy):
 
     @torch.inference_mode()
     def alternatives(self, states: NDArray[np.float64], actions: NDArray[np.float64],
-                     action: NDArray[np.float64]) -> NDArray[np.float64]:
+                     action: NDArray[np.float64], missed: NDArray[np.float64] | None = None,
+                     ) -> NDArray[np.float64]:
         """The next-cheapest moves by the model's one-step cost, for upright presses alone.
 
         The cost is scored on a `press_grid_m` lattice of moves within `press_radius_m` of
         `action` (inside the step limit and the workspace), and the cheapest are taken
         greedily, each at least `press_spacing_m` from `action`, from every position
-        already probed and from each other: up to `presses` of them, best first.
+        already probed or pressed (`missed`) and from each other: up to `presses` of them,
+        best first.
         """
         cfg = self.config
         if cfg.presses == 0:
@@ -560,6 +562,8 @@ class CEMPolicy(Policy):
         taken = np.stack([centre.double().cpu().numpy(), np.zeros(2)])  # the move; here, probed
         if visited is not None:
             taken = np.concatenate([taken, visited.double().cpu().numpy()])
+        if missed is not None:
+            taken = np.concatenate([taken, np.asarray(missed, dtype=np.float64).reshape(-1, 2)])
         free = np.ones(len(pts), dtype=bool)
         for q in taken:
             free &= np.linalg.norm(pts - q, axis=1) >= cfg.press_spacing_m

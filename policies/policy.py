@@ -85,7 +85,8 @@ class Policy(abc.ABC):
         return self.limits.clip(self.propose(states, actions), offset)
 
     def alternatives(
-        self, states: NDArray[np.float64], actions: NDArray[np.float64], action: NDArray[np.float64]
+        self, states: NDArray[np.float64], actions: NDArray[np.float64], action: NDArray[np.float64],
+        missed: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Further moves worth an upright press alone when the press after `action` misses.
 
@@ -97,6 +98,10 @@ class Policy(abc.ABC):
         Args:
             states, actions: as for `act`.
             action: the move `act` returned.
+            missed: (m, 2) moves from the same position to the points this episode has
+                already pressed upright without going in (earlier rounds' presses). The
+                probed positions follow from `actions`. An implementation should not offer
+                them again: the same press misses the same way.
 
         Returns:
             (k, 2) moves in metres, k >= 0.
@@ -104,7 +109,8 @@ class Policy(abc.ABC):
         return np.zeros((0, 2))
 
     def press_points(
-        self, states: NDArray[np.float64], actions: NDArray[np.float64], action: NDArray[np.float64]
+        self, states: NDArray[np.float64], actions: NDArray[np.float64], action: NDArray[np.float64],
+        missed: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """The moves to press after `action`, in order: `action` itself first (where
         `press_move_first`), then the `alternatives` within the limits. Moves past the step
@@ -113,9 +119,13 @@ class Policy(abc.ABC):
         when there are no alternatives: then nothing is pressed and the next probe's
         upright pose checks the move.
 
+        `missed` is passed on to `alternatives` (as there: moves from the latest state's
+        position to earlier presses that did not go in).
+
         What the episode and `PressAlternatives` press; override `alternatives`, not this.
         """
-        moves = np.asarray(self.alternatives(states, actions, action), dtype=np.float64).reshape(-1, 2)
+        gone = np.zeros((0, 2)) if missed is None else np.asarray(missed, dtype=np.float64).reshape(-1, 2)
+        moves = np.asarray(self.alternatives(states, actions, action, gone), dtype=np.float64).reshape(-1, 2)
         done = np.asarray(actions, dtype=np.float64).reshape(-1, 2)
         offset = done.sum(axis=0) if len(done) else np.zeros(2)
         ok = (np.all(np.isfinite(moves), axis=1)

@@ -668,7 +668,8 @@ class RLPolicy(Policy):
 
     @torch.inference_mode()
     def alternatives(self, states: NDArray[np.float64], actions: NDArray[np.float64],
-                     action: NDArray[np.float64]) -> NDArray[np.float64]:
+                     action: NDArray[np.float64], missed: NDArray[np.float64] | None = None,
+                     ) -> NDArray[np.float64]:
         """The points to press after the move `action`, best first, the moved-to one among them.
 
         A best-first search over imagined unit-move sequences from the current position,
@@ -677,8 +678,10 @@ class RLPolicy(Policy):
         from the state the model predicts before it (with its memory of the episode, as in
         training), plus `press_goal_weight` x log G of the state predicted at its end
         (`goal_similarity` to the goal state of `reset`, the reward's sigma). Each popped
-        sequence's end point is one press (a move from the current position); positions
-        already probed or offered, or outside the limits, are skipped. Up to `presses`.
+        sequence's end point is one press (a move from the current position). A position's
+        first pop is its best path. Positions already probed are left out, paths through
+        them too; points already pressed (`missed`) or offered are not offered again, but
+        the search goes on through them. Up to `presses`.
         """
         import heapq
 
@@ -692,19 +695,30 @@ class RLPolicy(Policy):
             _, hidden = model(s[None, :-1], a[None])
         done = np.asarray(actions, dtype=np.float64).reshape(-1, 2)
         offset = done.sum(axis=0) if len(done) else np.zeros(2)
-        # positions relative to the current one that are not pressed: the probed path
-        taken = [p - offset for p in np.vstack([np.zeros((1, 2)), np.cumsum(done, axis=0)])]
+        # Relative to the current position. The probed path is neither offered nor walked
+        # through: its states are measured, not the model's. Earlier presses (which tell
+        # only that the peg did not go in) are walked through but not offered again.
+        probed = [p - offset for p in np.vstack([np.zeros((1, 2)), np.cumsum(done, axis=0)])]
+        taken = list(probed)  # grows with each point offered
+        if missed is not None:
+            taken.extend(np.asarray(missed, dtype=np.float64).reshape(-1, 2))
         first = np.asarray(action, dtype=np.float64).reshape(2)
         tol = 0.25 * self.unit_m
         weight = self.press_goal_weight if self._z_goal is not None else 0.0
         sigma = float(self.meta.get("sigma", 1.0))
         moves = torch.as_tensor(DIRECTIONS * self.unit_m, dtype=torch.float32)
 
-        def fresh(target: NDArray[np.float64]) -> bool:
-            if (np.linalg.norm(target) > self.limits.step_limit_m
-                    or np.linalg.norm(offset + target) > self.limits.workspace_radius_m):
-                return False
-            return min(float(np.linalg.norm(target - q)) for q in taken) > tol
+        def inside(target: NDArray[np.float64]) -> bool:
+            return bool(np.linalg.norm(target) <= self.limits.step_limit_m
+                        and np.linalg.norm(offset + target) <= self.limits.workspace_radius_m)
+
+        def new(target: NDArray[np.float64], among: list[NDArray[np.float64]]) -> bool:
+            return min(float(np.linalg.norm(target - q)) for q in among) > tol
+
+        def key(target: NDArray[np.float64]) -> tuple[int, int]:
+            # every end point is a whole number of unit moves from the moved-to point
+            d = (target - first) / self.unit_m
+            return int(round(d[0])), int(round(d[1]))
 
         def log_g(pred: torch.Tensor) -> NDArray[np.float64]:
             """log G of predicted physical states (n, 30); zeros without a goal."""
@@ -713,14 +727,16 @@ class RLPolicy(Policy):
             z = (pred - self._mean) / self._std
             return (-((z - self._z_goal) ** 2).sum(-1) / sigma).double().numpy()
 
-        # heap of (-priority, tie-break, end point, state there, memory there, log probability,
-        # whether its next moves are in the heap already)
-        heap: list[tuple[float, int, NDArray[np.float64], torch.Tensor, Any, float, bool]] = []
+        # heap of (-priority, tie-break, end point, state there, memory there, log probability)
+        heap: list[tuple[float, int, NDArray[np.float64], torch.Tensor, Any, float]] = []
         count = 0
+        seen: set[tuple[int, int]] = set()  # positions popped
+        grown: set[tuple[int, int]] = set()  # positions whose next moves are in the heap
 
         def expand(pos: NDArray[np.float64], state: torch.Tensor, memory: Any, logp: float) -> None:
             """Push the 8 next moves from `pos`, predicted in one batched model call."""
             nonlocal count
+            grown.add(key(pos))
             z = ((state[0, -1] - self._mean) / self._std).clamp(-10, 10)
             probs = self.probabilities(z[None])[0].double().numpy()
             nxt, nxt_memory = model(state[:, -1:].expand(len(moves), 1, -1).contiguous(), moves[:, None, :],
@@ -728,30 +744,30 @@ class RLPolicy(Policy):
             lg = log_g(nxt[:, -1])
             for idx in range(len(DIRECTIONS)):
                 target = pos + DIRECTIONS[idx] * self.unit_m
-                if probs[idx] > 0 and fresh(target):
+                if probs[idx] > 0 and inside(target) and key(target) not in seen and new(target, probed):
                     count += 1
                     lp = logp + math.log(probs[idx])
                     child = tuple(h[:, idx:idx + 1].contiguous() for h in nxt_memory)
                     heapq.heappush(heap, (-(lp + weight * float(lg[idx])), count, target, nxt[idx:idx + 1],
-                                          child, lp, False))
+                                          child, lp))
 
         # The moved-to point competes with the points beyond it: its next moves go in first.
         state, memory = model(s[None, -1:], torch.as_tensor(first.reshape(1, 1, 2), dtype=torch.float32),
                               hidden)
-        if fresh(first):
-            root = -weight * float(log_g(state[:, -1])[0])
-            heapq.heappush(heap, (root, count, first, state, memory, 0.0, True))
+        if inside(first):
+            heapq.heappush(heap, (-weight * float(log_g(state[:, -1])[0]), count, first, state, memory, 0.0))
         expand(first, state, memory, 0.0)
         out: list[NDArray[np.float64]] = []
-        while len(out) < self.presses:
-            while heap and not fresh(heap[0][2]):
-                heapq.heappop(heap)
-            if not heap:
-                break
-            _, _, pos, state, memory, logp, expanded = heapq.heappop(heap)
-            taken.append(pos)
-            out.append(pos)
-            if not expanded:
+        while len(out) < self.presses and heap:
+            _, _, pos, state, memory, logp = heapq.heappop(heap)
+            k = key(pos)
+            if k in seen:
+                continue
+            seen.add(k)
+            if new(pos, taken):
+                taken.append(pos)
+                out.append(pos)
+            if k not in grown:
                 expand(pos, state, memory, logp)
         return np.array(out).reshape(-1, 2)
 

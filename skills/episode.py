@@ -8,9 +8,10 @@ before the other four poses, so a probe that finds the peg in costs one press, n
 A policy with alternatives (MPC's and RL's next-best points, `Policy.alternatives`) gets
 its move's point and those pressed upright, about 0.45 s each, before the next probe, in
 the order `Policy.press_points` gives (the move's point first for MPC; where RL ranks it
-for RL, or left to the next probe's upright pose). It records
-the positions, states, moves and the simulated robot time (the sim's clock advances with
-every motion at the probe's speeds).
+for RL, or left to the next probe's upright pose); the policy is told which points earlier
+rounds pressed without going in, so it does not offer them again. It records the
+positions, states, moves and the simulated robot time (the sim's clock advances with every
+motion at the probe's speeds).
 """
 
 from __future__ import annotations
@@ -176,6 +177,7 @@ def run_episode(
     actions: list[NDArray[np.float64]] = []
     policy_s = 0.0
     presses = 0
+    missed: list[NDArray[np.float64]] = []  # points pressed upright that did not go in
     error: str | None = None
     success = False
     t0 = _clock(cell)
@@ -224,7 +226,8 @@ def run_episode(
             w0 = time.monotonic()
             history = np.array(actions).reshape(-1, 2)
             a = policy.act(np.array(states), history)
-            points = policy.press_points(np.array(states), history, a)
+            points = policy.press_points(np.array(states), history, a,
+                                         np.array(missed).reshape(-1, 2) - pos)
             policy_s += time.monotonic() - w0
             actions.append(np.asarray(a, dtype=np.float64))
             base, pos = pos, pos + a
@@ -245,6 +248,7 @@ def run_episode(
                         break
                 if success:
                     break
+                missed.extend(base + points)
                 # Only a press of the move's own point is its check; else the next probe's is.
                 pressed = bool(np.any(np.all(np.abs(points - a) <= 1e-9, axis=1)))
     except DeviceError as e:

@@ -58,11 +58,14 @@ class _Scripted(RandomWalkPolicy):
     def __init__(self, move: tuple[float, float], others: list[tuple[float, float]]) -> None:
         super().__init__()
         self.move, self.others = np.array(move), np.array(others).reshape(-1, 2)
+        self.missed: list[np.ndarray] = []  # what the runner said was pressed, per round
 
     def propose(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         return self.move
 
-    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray) -> np.ndarray:
+    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray,
+                     missed: np.ndarray | None = None) -> np.ndarray:
+        self.missed.append(np.zeros((0, 2)) if missed is None else np.array(missed))
         return self.others
 
 
@@ -91,6 +94,17 @@ def test_presses_after_the_last_move_are_its_final_check(round15) -> None:  # ty
     # no press repeated after the budget: the moved-to point is recorded as the final check
     np.testing.assert_allclose(res.offsets_m, [start, [0.0, -0.0009]], atol=1e-12)
     assert res.inserted.tolist() == [False, False] and not res.states[-1].any()
+
+
+def test_the_policy_hears_which_points_missed_in_earlier_rounds(round15) -> None:  # type: ignore[no-untyped-def]
+    start = np.array([0.0, -0.0030])
+    policy = _Scripted((0.0, 0.0007), [(0.0005, 0.0007)])
+    res = run_episode(round15, policy, None, start, EpisodeConfig(max_steps=2), seed=0)
+    assert not res.success and res.presses == 4
+    # round 1 nothing; round 2, from (0, -2.3) mm: its own round-1 presses, the moved-to
+    # point (here) and (0.5, 0) mm from it, in moves from the new position
+    assert len(policy.missed) == 2 and policy.missed[0].shape == (0, 2)
+    np.testing.assert_allclose(policy.missed[1], [[0.0, 0.0], [0.0005, 0.0]], atol=1e-12)
 
 
 def test_a_policy_that_ranks_its_own_move_gets_only_its_points_pressed(round15) -> None:  # type: ignore[no-untyped-def]

@@ -291,6 +291,8 @@ class FakePolicy(Policy):
         self.resets: list[Any] = []
         #: further points to press, as offsets from the episode start (like `target`)
         self.others = np.asarray(alternatives, dtype=float).reshape(-1, 2)
+        #: the `missed` each `alternatives` call was given
+        self.missed: list[np.ndarray | None] = []
 
     def reset(self, goal_state: np.ndarray | None, seed: int) -> None:
         self.resets.append((goal_state, seed))
@@ -301,6 +303,8 @@ class FakePolicy(Policy):
         done = actions.sum(axis=0) if len(actions) else np.zeros(2)
         return np.asarray(self.target - done, dtype=float)
 
-    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray) -> np.ndarray:
+    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray,
+                     missed: np.ndarray | None = None) -> np.ndarray:
+        self.missed.append(missed)
         done = actions.sum(axis=0) if len(actions) else np.zeros(2)
         return self.others - done

@@ -48,7 +48,8 @@ class _Offers(Policy):
     def propose(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         return np.zeros(2)
 
-    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray) -> np.ndarray:
+    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray,
+                     missed: np.ndarray | None = None) -> np.ndarray:
         return np.array([[0.0005, 0.0], [0.0009, 0.0], [0.0, -0.0007], [np.nan, 0.0], [0.0, 0.0006]])
 
 
@@ -65,7 +66,8 @@ def test_press_points_drop_what_the_limits_forbid() -> None:
 
 def test_no_alternatives_means_nothing_to_press() -> None:
     class Plain(_Offers):
-        def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray) -> np.ndarray:
+        def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray,
+                         missed: np.ndarray | None = None) -> np.ndarray:
             return np.zeros((0, 2))
 
     kept = Plain(LIMITS).press_points(np.zeros((1, 30)), np.zeros((0, 2)), np.array([0.001, 0.0]))

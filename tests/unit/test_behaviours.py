@@ -376,6 +376,16 @@ def test_policy_step_writes_the_policy_alternatives_in_the_base_frame() -> None:
     assert node.status == S
     # the moved-to point first (`Policy.press_move_first`), then the alternatives
     np.testing.assert_allclose(BB.get("/alts"), [[0.011, 0.02], [0.0115, 0.0205], [0.0105, 0.0195]])
+    assert pol.missed[-1] is not None and pol.missed[-1].shape == (0, 2)  # nothing pressed yet
+    # the next step hears of the earlier presses, as moves from where it is
+    ep.presses_xy_m = [np.array([0.011, 0.02]), np.array([0.0115, 0.0205])]
+    ep.states.append(np.zeros(30))
+    again = PolicyStep("again").wire(
+        "/", literals={"policy": "fake"}, episode="ep", action="action", alternatives="alts"
+    )
+    again.setup(cell=cell, runtime=runtime(pol))
+    tick_until_done(again)
+    np.testing.assert_allclose(pol.missed[-1], [[0.0, 0.0], [0.0005, 0.0005]], atol=1e-12)
     ep = episode((0.01, 0.02))
     ep.states = [np.zeros(30)]
     put("/ep", ep)

@@ -247,6 +247,21 @@ def test_alternatives_are_the_next_cheapest_points_apart_from_each_other() -> No
     assert np.linalg.norm(alts[0] - hole) < np.linalg.norm(action - hole)
 
 
+def test_alternatives_keep_apart_from_points_already_pressed() -> None:
+    model = LinearFieldDynamics()
+    policy = make_cem_policy(model)
+    policy.reset(model.state_at(np.array([0.0012, -0.0004])), seed=0)
+    states = model.state_at(np.zeros((1, 2)))
+    action = np.array([0.0020, 0.0003])
+    first = policy.alternatives(states, np.zeros((0, 2)), action)
+    again = policy.alternatives(states, np.zeros((0, 2)), action, missed=first[:3])
+    spacing = policy.config.press_spacing_m
+    assert len(again) == policy.config.presses
+    assert np.linalg.norm(again[:, None] - first[None, :3], axis=-1).min() >= spacing - 1e-9
+    # the same greedy choice with those three taken: the first list's rest comes first
+    np.testing.assert_allclose(again[: len(first) - 3], first[3:], atol=1e-9)
+
+
 def test_alternatives_stay_within_the_limits_and_can_be_turned_off() -> None:
     model = LinearFieldDynamics()
     limits = MoveLimits(step_limit_m=0.0022, workspace_radius_m=0.0025)

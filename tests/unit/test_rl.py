@@ -397,6 +397,27 @@ def test_alternatives_follow_the_most_probable_imagined_paths_first() -> None:
     assert len(start_at_n) == 5
 
 
+def test_alternatives_leave_out_points_already_pressed_and_search_on_through_them() -> None:
+    probs = [0.6, 0.1 / 6, 0.1 / 6, 0.3, 0.1 / 6, 0.1 / 6, 0.1 / 6, 0.1 / 6]  # E 0.6, N 0.3
+    policy = _fixed_policy(probs, presses=5)
+    action = np.array([0.0, -0.002])
+    e, n = np.array([0.001, 0.0]), np.array([0.0, 0.001])
+    missed = np.array([action, action + e, action + 2 * e + [1e-5, 0.0]])  # pressed before
+    alts = policy.alternatives(np.zeros((1, 30)), np.zeros((0, 2)), action, missed)
+    # the same order as without them, less the three, and on along E behind them (4 E is
+    # past the 4 mm step limit)
+    np.testing.assert_allclose(alts, [action + n, action + 3 * e, action + e + n, action + 2 * e + n,
+                                      action + 3 * e + n], atol=1e-12)
+    # not through a probed position: the start (action + n here) is neither offered nor
+    # walked through, so N N from the move (0.09 through it) comes after E N N (0.054)
+    after = _fixed_policy(probs, presses=8).alternatives(np.zeros((2, 30)), np.array([[0.0, 0.0]]), -n,
+                                                         missed=-n + e)
+    np.testing.assert_allclose(after[:3], [-n, -n + 2 * e, -n + 3 * e], atol=1e-12)
+    assert not np.any(np.all(np.isclose(after, 0.0, atol=1e-12), axis=1))
+    np.testing.assert_allclose(after[6], e + n, atol=1e-12)
+    assert not np.any(np.all(np.isclose(after[:7], n, atol=1e-12), axis=1))
+
+
 def test_the_goal_weight_presses_what_the_model_predicts_nearest_the_goal_first() -> None:
     # The actors favour N; the hole is 3 mm E of the start, the move went 1 mm E.
     probs = [0.3, 0.1 / 6, 0.1 / 6, 0.6, 0.1 / 6, 0.1 / 6, 0.1 / 6, 0.1 / 6]

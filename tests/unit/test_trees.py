@@ -129,7 +129,8 @@ def test_the_insertion_subtree_inserts_on_the_fakes() -> None:
 class ShortWithAlternatives(TowardHole):
     """Moves 40 % of the way to the hole and offers a point off it, then the hole itself."""
 
-    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray) -> np.ndarray:
+    def alternatives(self, states: np.ndarray, actions: np.ndarray, action: np.ndarray,
+                     missed: np.ndarray | None = None) -> np.ndarray:
         to_hole = -np.asarray(self.arm.tcp_pose().position_m[:2])
         return np.array([to_hole + [0.002, 0.0], to_hole])
 
