@@ -53,20 +53,24 @@ log = logging.getLogger(__name__)
 #: grid neighbour when the episode starts on the grid.
 DIRECTION_NAMES = ("E", "S", "W", "N", "NE", "SW", "SE", "NW")
 #: Default `RLPolicy.presses` where the policy has its model (`policies.registry`). Session
-#: 9 (`disc` models, the goal-weighted order), 100 trials per hole (round / square / triangle
-#: / ellipse / hexagon / x-15) at seeds 0 / 1 / 2: with 32, robot s per success less than or
-#: equal to 16's in 17 of the 18 cells, 7.98 s on average against 8.05 (triangle-15 8.7 /
-#: 8.4 / 8.5 against 9.1 / 8.2 / 8.7; 24 presses: 9.0 and 8.5 at seeds 0 and 2). Past 16
-#: points the goal-weighted ranking still finds the hole sooner than a 6 s probe (13
-#: presses' worth) and the presses after it. Chosen in session 8 with RL in `grid` models,
-#: path probability only (Table I, seed 0): 8.8 / 8.2 / 9.9 / 9.6 / 8.8 / 9.2 s with 16,
-#: 8.8 / 9.7 / 11.3 / 10.9 / 9.3 / 9.9 s with 8, 21.9 / 16.8 / 18.0 / 20.8 / 22.2 / 21.1 s
-#: with none (the paper's: 2.6-3.4 probes per success); 24 presses: triangle-15 9.6 / 9.4 s
-#: at seeds 0 / 1 against 9.9 / 9.3. The best-first search against the greedy path alone (8
-#: presses): round-15 8.8 s against 9.9, hexagon-15 9.3 against 11.7. Predicting each point
-#: in one step from the latest probe instead of along the path (as MPC does): triangle-15
-#: 10.5 s against 9.9, ellipse-15 9.2 against 9.6.
-RL_PRESSES = 32
+#: 10 (no point pressed twice in a trial, `alternatives`' `missed`), 100 trials per hole
+#: (round / square / triangle / ellipse / hexagon / x-15) at seeds 0 / 1 / 2: 64 gives
+#: robot s per success less than or equal to 32's in 17 of the 18 cells (triangle-15 at
+#: seed 2 0.01 s more), 7.95 s on average against 7.98 (triangle-15 8.7 / 8.0 / 8.5 against
+#: 8.7 / 8.4 / 8.5); 40 and 48 (an earlier form of the search) gave triangle-15 8.5 and 8.6
+#: at seed 2. Only trials whose first 32 points all miss change: they press the rest of
+#: the ranked neighbourhood (0.45 s a press) before another probe (6 s) one unit move away
+#: and a new list. Session 9 (`disc` models, the goal-weighted order): 32 against 16, less
+#: or equal in 17 of the 18 cells, 7.98 s against 8.05 (triangle-15 8.7 / 8.4 / 8.5
+#: against 9.1 / 8.2 / 8.7; 24 presses: 9.0 and 8.5 at seeds
+#: 0 and 2). Chosen in session 8 with RL in `grid` models, path probability only (Table I,
+#: seed 0): 8.8 / 8.2 / 9.9 / 9.6 / 8.8 / 9.2 s with 16, 8.8 / 9.7 / 11.3 / 10.9 / 9.3 /
+#: 9.9 s with 8, 21.9 / 16.8 / 18.0 / 20.8 / 22.2 / 21.1 s with none (the paper's: 2.6-3.4
+#: probes per success). The best-first search against the greedy path alone (8 presses):
+#: round-15 8.8 s against 9.9, hexagon-15 9.3 against 11.7. Predicting each point in one
+#: step from the latest probe instead of along the path (as MPC does): triangle-15 10.5 s
+#: against 9.9, ellipse-15 9.2 against 9.6.
+RL_PRESSES = 64
 #: Default `RLPolicy.press_goal_weight`: the search's priority is log p(path) + this x
 #: log G(F_hat_end, F_g) (`goal_similarity`; G's sigma is the reward's). Session 9, RL in
 #: `disc` models with the model-calibrated sigma, 16 presses, 100 trials per hole, seeds 0 /
